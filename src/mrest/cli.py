@@ -1,0 +1,55 @@
+"""The ``mrest`` console script: a thin dispatcher over per-job command modules.
+
+Each entry of :data:`COMMANDS` names a module that defines ``add_parser(subparsers)``; that
+function adds one sub-command whose ``func`` attribute takes the parsed namespace and returns
+an exit code. Command modules keep heavy imports (torch, mujoco) inside their handlers so that
+``mrest --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+COMMANDS: dict[str, str] = {
+    "quickstart": "mrest.quickstart",
+}
+
+
+class UserError(Exception):
+    """An error caused by bad input; printed without a traceback, exit code 2."""
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mrest",
+        description="Multi-resolution sensing for real-time control with vision-language models.",
+    )
+    from mrest import __version__
+
+    parser.add_argument("--version", action="version", version=f"mrest {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for module_name in COMMANDS.values():
+        importlib.import_module(module_name).add_parser(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    try:
+        return int(args.func(args) or 0)
+    except UserError as e:
+        print(f"mrest {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"mrest {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
