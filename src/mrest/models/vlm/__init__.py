@@ -14,7 +14,8 @@ __all__ = ["VLMBackbone", "build_backbone", "register_backbone", "available_back
            "weights_hash"]
 
 _FACTORIES: dict[str, Callable[..., VLMBackbone]] = {}
-# Built-in backends, imported only when first built (keeps `import mrest` light).
+# Built-in backends, imported only when first built (keeps `import mrest` light). A backend
+# module either defines the named factory or calls register_backbone(name, ...) at import.
 _LAZY: dict[str, str] = {
     "hf-clip": "mrest.models.vlm.hf_clip:build",
     "mini": "mrest.models.vlm.mini:build",
@@ -36,5 +37,7 @@ def build_backbone(name: str, **kwargs) -> VLMBackbone:
         if name not in _LAZY:
             raise ValueError(f"unknown VLM backend {name!r}; known: {available_backbones()}")
         module, attr = _LAZY[name].split(":")
-        _FACTORIES[name] = getattr(importlib.import_module(module), attr)
+        mod = importlib.import_module(module)
+        if name not in _FACTORIES:  # the module did not register itself
+            _FACTORIES[name] = getattr(mod, attr)
     return _FACTORIES[name](**kwargs)
