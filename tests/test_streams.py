@@ -1,4 +1,4 @@
-"""Stream and stage specs: validation and JSON round trips (they go into datasets and checkpoints)."""
+"""Stream and stage specs: validation and JSON round trips (datasets and checkpoints hold them)."""
 
 from __future__ import annotations
 
