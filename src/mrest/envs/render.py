@@ -1,0 +1,94 @@
+"""Fast headless offscreen rendering of several cameras of one MuJoCo model.
+
+One OpenGL context per process is shared by every model (creating one costs ~0.1 s, and suites
+recompile their model every episode); each model gets its own ``MjrContext`` and ``MjvScene``.
+Shadows, reflections, skybox and offscreen multisampling are off: on a 2-core CPU box that takes
+a small frame from ~45 ms to well under 1 ms. Set ``MUJOCO_GL=egl`` (the default chosen here when
+unset) for headless rendering.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from typing import Any
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+
+_GL_CONTEXT: Any = None
+_GL_SIZE = 0
+
+
+def configure_fast_visuals(spec: mujoco.MjSpec, max_size: int) -> None:
+    """Turn off the expensive visual features of ``spec`` and size its offscreen buffer."""
+    spec.visual.quality.offsamples = 0
+    spec.visual.quality.shadowsize = 0
+    spec.visual.global_.offwidth = max(int(max_size), 64)
+    spec.visual.global_.offheight = max(int(max_size), 64)
+    for light in spec.lights:
+        light.castshadow = False
+
+
+def _gl_context(size: int) -> Any:
+    global _GL_CONTEXT, _GL_SIZE
+    if _GL_CONTEXT is None or size > _GL_SIZE:
+        if _GL_CONTEXT is not None:
+            _GL_CONTEXT.free()
+        _GL_SIZE = max(size, 256)
+        _GL_CONTEXT = mujoco.GLContext(_GL_SIZE, _GL_SIZE)
+    _GL_CONTEXT.make_current()
+    return _GL_CONTEXT
+
+
+class MultiCameraRenderer:
+    """Renders named cameras of one model at per-camera sizes into uint8 RGB arrays."""
+
+    def __init__(self, model: mujoco.MjModel, max_geom: int = 2000):
+        self.model = model
+        size = max(model.vis.global_.offwidth, model.vis.global_.offheight)
+        _gl_context(size)
+        self._scene = mujoco.MjvScene(model=model, maxgeom=max_geom)
+        self._scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+        self._scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        self._scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
+        self._option = mujoco.MjvOption()
+        # Collision geoms (group 3) are hidden; visual meshes are group 0-2.
+        self._option.geomgroup[3] = 0
+        self._camera = mujoco.MjvCamera()
+        self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_50.value)
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._ctx)
+
+    def render(self, data: mujoco.MjData, camera: str | int, height: int, width: int,
+               out: np.ndarray | None = None) -> np.ndarray:
+        """Render ``camera`` to a (height, width, 3) uint8 image (top row first)."""
+        cam_id = camera if isinstance(camera, int) else mujoco.mj_name2id(
+            self.model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+        if cam_id < 0:
+            raise KeyError(f"no camera named {camera!r}")
+        _gl_context(max(height, width)).make_current()
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._ctx)
+        self._camera.fixedcamid = cam_id
+        mujoco.mjv_updateScene(self.model, data, self._option, None, self._camera,
+                               mujoco.mjtCatBit.mjCAT_ALL.value, self._scene)
+        rect = mujoco.MjrRect(0, 0, width, height)
+        mujoco.mjr_render(rect, self._scene, self._ctx)
+        buf = np.empty((height, width, 3), dtype=np.uint8) if out is None else out
+        mujoco.mjr_readPixels(buf, None, rect, self._ctx)
+        # OpenGL reads bottom row first.
+        return np.ascontiguousarray(buf[::-1])
+
+    def close(self) -> None:
+        if self._ctx is not None:
+            _gl_context(1)
+            self._ctx.free()
+            self._ctx = None
+
+    def __del__(self) -> None:
+        # At interpreter shutdown the GL context may already be gone.
+        with contextlib.suppress(Exception):
+            self.close()
