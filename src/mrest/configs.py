@@ -1,0 +1,247 @@
+"""Typed configs and named presets (``paper``, ``cpu``): same code, different numbers.
+
+Overrides use dotted paths and are parsed by the field's declared type (never ``eval``)::
+
+    cfg = apply_overrides(preset("cpu"), ["train.epochs=3", "policy.wrist_widths=16,32"])
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass
+class VLMConfig:
+    """Which frozen vision-language backbone the slow stage uses."""
+
+    backend: str = "auto"
+    """"auto" (hf-clip if local CLIP weights are found, else "mini"), "hf-clip", "mini", ..."""
+    model: str = "ViT-B/32"
+    """hf-clip model name ("ViT-B/32", "ViT-B/16", a hub id) looked up in the local HF cache."""
+    path: str | None = None
+    """Local directory with the backbone's weights (overrides ``model``)."""
+    finetune: bool = False
+    """finetune_vlm: train the backbone too (robustness baseline; disables the feature cache)."""
+
+
+@dataclass
+class PolicyConfig:
+    """Network sizes of the MResT policy."""
+
+    image_size: int | None = None
+    """Third-person crop side fed to the VLM; None = the backbone's own input size."""
+    wrist_image_size: int = 224
+    """Wrist-camera crop side fed to the ResNet."""
+    wrist_widths: tuple[int, ...] = (64, 128, 256, 512)
+    """Channels of the ResNet stages (ResNet-18: 64, 128, 256, 512)."""
+    wrist_blocks: tuple[int, ...] = (2, 2, 2, 2)
+    """Basic blocks per ResNet stage (ResNet-18: 2, 2, 2, 2)."""
+    wrist_stem_pool: bool = True
+    """Max-pool after the stem (ResNet default; off keeps more tokens at small images)."""
+    width: int = 256
+    """Token width of the camera transformers and of the vector embedding."""
+    fusion_layers: int = 3
+    """Layers per camera transformer."""
+    heads: int = 8
+    """Attention heads."""
+    ff_dim: int = 768
+    """Feed-forward width of the camera transformers."""
+    dropout: float = 0.1
+    """Dropout in the camera transformers."""
+    ft_window: int = 1
+    """Number of most recent force-torque samples the fast stage reads (paper: 1)."""
+    head_hidden: int = 512
+    """Hidden width of the action MLP."""
+    head_layers: int = 2
+    """Hidden layers of the action MLP."""
+
+
+@dataclass
+class AugmentConfig:
+    """Asymmetric augmentation (mrest.data.augment)."""
+
+    enabled: bool = True
+    """Augment during training (never at evaluation)."""
+    resize_ratio: float = 226 / 224
+    """Resize both cameras to this multiple of the crop size before cropping."""
+    shift_ratio: float = 8 / 224
+    """Replicate padding per side, as a fraction of the crop size (random shift range)."""
+    third_person_offsets: int = 9
+    """Fixed crop offsets of the third-person camera (the feature cache stores each)."""
+    jitter_p: float = 0.8
+    """Probability of colour jitter on a wrist image."""
+    brightness: tuple[float, float] = (0.4, 0.8)
+    """Wrist brightness jitter strength range."""
+    contrast: tuple[float, float] = (0.4, 0.8)
+    """Wrist contrast jitter strength range."""
+    saturation: tuple[float, float] = (0.4, 0.6)
+    """Wrist saturation jitter strength range."""
+    hue: tuple[float, float] = (0.0, 0.5)
+    """Wrist hue jitter strength range."""
+    grayscale_p: float = 0.2
+    """Probability of turning a wrist image to grayscale."""
+
+
+@dataclass
+class TrainConfig:
+    """Behaviour cloning."""
+
+    epochs: int = 60
+    """Training epochs."""
+    batch_size: int = 16
+    """Control ticks (action samples) per step."""
+    lr: float = 1e-4
+    """AdamW peak learning rate."""
+    weight_decay: float = 0.01
+    """AdamW weight decay."""
+    warmup_epochs: float = 5.0
+    """Linear warm-up from 0, then cosine decay to 0."""
+    grad_clip: float = 1.0
+    """Max gradient norm."""
+    steps_per_epoch: int | None = None
+    """Steps per epoch; None = one pass over all control ticks."""
+    group_size: int = 4
+    """Control ticks per rate-aware group (sharing one mid tick); 1 = no grouping."""
+    feature_cache: bool = True
+    """Read frozen VLM features from the on-disk cache instead of recomputing them."""
+    cache_dir: str | None = None
+    """Where the feature cache lives; None = ``<out>/feature_cache``."""
+    gripper_loss_weight: float = 1.0
+    """Weight of the gripper classification loss (when the gripper is discrete)."""
+    seed: int = 0
+    """Seed of model init, sampling and augmentation."""
+    device: str = "cpu"
+    """Torch device ("cpu", "cuda")."""
+    num_threads: int | None = None
+    """torch intra-op threads; None = torch default."""
+    ckpt_every_epochs: int = 1
+    """Write a checkpoint (and resume state) every this many epochs."""
+    log_every_steps: int = 20
+    """TensorBoard scalar interval."""
+    val_fraction: float = 0.0
+    """Fraction of train episodes held out for a validation loss (0 = none)."""
+
+
+@dataclass
+class Config:
+    """Everything ``mrest train`` needs besides the data."""
+
+    preset: str = "paper"
+    """Name of the preset this config started from."""
+    vlm: VLMConfig = field(default_factory=VLMConfig)
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Config:
+        return _from_dict(cls, d)
+
+
+def preset(name: str) -> Config:
+    """The named preset: ``paper`` (the paper's numbers) or ``cpu`` (minutes on 2 cores)."""
+    if name == "paper":
+        return Config(preset="paper")
+    if name == "cpu":
+        return Config(
+            preset="cpu",
+            policy=PolicyConfig(image_size=None, wrist_image_size=64,
+                                wrist_widths=(16, 32, 64, 128), wrist_stem_pool=False,
+                                width=64, fusion_layers=2, heads=4, ff_dim=128, dropout=0.0,
+                                head_hidden=256),
+            train=TrainConfig(epochs=12, batch_size=64, lr=1e-3, warmup_epochs=1.0,
+                              steps_per_epoch=None, log_every_steps=20),
+        )
+    raise ValueError(f"unknown preset {name!r}; known: paper, cpu")
+
+
+PRESETS = ("paper", "cpu")
+
+
+# --- overrides ----------------------------------------------------------------------------
+
+def _from_dict(cls: type, d: dict[str, Any]) -> Any:
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in d:
+            continue
+        v, tp = d[f.name], hints[f.name]
+        if dataclasses.is_dataclass(tp):
+            kwargs[f.name] = _from_dict(tp, v)
+        elif typing.get_origin(tp) is tuple or (
+                _optional_inner(tp) is not None and typing.get_origin(_optional_inner(tp))
+                is tuple):
+            kwargs[f.name] = None if v is None else tuple(v)
+        else:
+            kwargs[f.name] = v
+    return cls(**kwargs)
+
+
+def _optional_inner(tp: Any) -> Any:
+    if typing.get_origin(tp) in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if len(args) == 1 and type(None) in typing.get_args(tp):
+            return args[0]
+    return None
+
+
+def parse_value(text: str, tp: Any, key: str = "") -> Any:
+    """Parse ``text`` as type ``tp`` (bool, int, float, str, X | None, tuple[...])."""
+    inner = _optional_inner(tp)
+    if inner is not None:
+        return None if text.strip().lower() in ("none", "null", "") else parse_value(
+            text, inner, key)
+    if tp is bool:
+        low = text.strip().lower()
+        if low in ("1", "true", "yes", "on"):
+            return True
+        if low in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(f"{key}: expected a boolean, got {text!r}")
+    if tp in (int, float, str):
+        try:
+            return tp(text)
+        except ValueError:
+            raise ValueError(f"{key}: expected {tp.__name__}, got {text!r}") from None
+    if typing.get_origin(tp) is tuple:
+        args = typing.get_args(tp)
+        parts = [p for p in text.replace("(", "").replace(")", "").split(",") if p.strip()]
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(parse_value(p, args[0], key) for p in parts)
+        if len(parts) != len(args):
+            raise ValueError(f"{key}: expected {len(args)} comma-separated values, got {text!r}")
+        return tuple(parse_value(p, a, key) for p, a in zip(parts, args, strict=True))
+    raise ValueError(f"{key}: cannot parse values of type {tp}")
+
+
+def apply_overrides(cfg: Config, overrides: list[str]) -> Config:
+    """Return a copy of ``cfg`` with ``a.b=value`` overrides applied (typed, no eval)."""
+    cfg = Config.from_dict(cfg.to_dict())
+    for item in overrides:
+        if "=" not in item:
+            raise ValueError(f"override {item!r} must look like section.field=value")
+        key, text = item.split("=", 1)
+        *path, leaf = key.strip().split(".")
+        obj: Any = cfg
+        for part in path:
+            if not dataclasses.is_dataclass(obj) or not hasattr(obj, part):
+                raise ValueError(f"unknown config section {part!r} in {key!r}")
+            obj = getattr(obj, part)
+        if not dataclasses.is_dataclass(obj) or leaf not in {f.name for f in
+                                                             dataclasses.fields(obj)}:
+            known = sorted(f.name for f in dataclasses.fields(obj)) if \
+                dataclasses.is_dataclass(obj) else []
+            raise ValueError(f"unknown config field {key!r}; fields here: {known}")
+        tp = typing.get_type_hints(type(obj))[leaf]
+        if dataclasses.is_dataclass(tp):
+            raise ValueError(f"{key!r} is a section; set one of its fields")
+        setattr(obj, leaf, parse_value(text, tp, key))
+    return cfg
