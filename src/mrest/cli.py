@@ -14,6 +14,7 @@ import sys
 
 COMMANDS: dict[str, str] = {
     "quickstart": "mrest.quickstart",
+    "data": "mrest.data.commands",
 }
 
 
