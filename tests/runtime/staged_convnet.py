@@ -50,10 +50,11 @@ def _image(x: torch.Tensor) -> torch.Tensor:
 
 class StagedConvNet(nn.Module):
     """slow: conv on the third-person image; mid: conv on the wrist image + slow features;
-    fast: MLP on force-torque, proprio and mid features -> (B, 4) action."""
+    fast: MLP on force-torque, proprio and mid features -> (B, action_dim) action."""
 
     def __init__(self, streams: dict[str, StreamSpec] | None = None,
-                 stages: tuple[StageSpec, ...] | None = None, width: int = 16):
+                 stages: tuple[StageSpec, ...] | None = None, width: int = 16,
+                 action_dim: int = 4):
         super().__init__()
         self.streams = streams or coarse_like_streams()
         self.stages = stages or default_stages()
@@ -62,8 +63,9 @@ class StagedConvNet(nn.Module):
         self.slow_net = _conv(width)
         self.mid_net = _conv(width)
         self.mid_fuse = nn.Linear(2 * width, width)
-        self.fast_net = nn.Sequential(nn.Linear(6 * self.ft_window + 4 + width, 64), nn.ReLU(),
-                                      nn.Linear(64, 4))
+        proprio = self.streams["proprio"].shape[0]
+        self.fast_net = nn.Sequential(nn.Linear(6 * self.ft_window + proprio + width, 64),
+                                      nn.ReLU(), nn.Linear(64, action_dim))
 
     def reset(self) -> None:
         pass
@@ -82,7 +84,7 @@ class StagedConvNet(nn.Module):
             return torch.relu(self.mid_fuse(torch.cat([wrist, slow], dim=-1)))
         if stage == "fast":
             ft = inputs.streams["force_torque"].flatten(1)  # (B, window * 6)
-            pr = inputs.streams["proprio"][:, -1]  # (B, 4)
+            pr = inputs.streams["proprio"][:, -1]  # (B, proprio)
             mid = self._upstream(inputs, "mid", ft.shape[0])
-            return torch.tanh(self.fast_net(torch.cat([ft, pr, mid], dim=-1)))  # (B, 4)
+            return torch.tanh(self.fast_net(torch.cat([ft, pr, mid], dim=-1)))  # (B, action)
         raise KeyError(stage)

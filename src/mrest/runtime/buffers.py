@@ -201,3 +201,8 @@ class StageOutputBuffer(_TimeRing):
             if self._check_not_lapped(idx):
                 return entry
         raise BufferOverrun(f"{self.what}: writer kept lapping the reader")
+
+    def newest(self) -> StageOutput | None:
+        """The most recently published output (for its own writer), or None."""
+        count = self._count
+        return None if count == 0 else self._entries[(count - 1) % self.capacity]

@@ -1,0 +1,200 @@
+"""The real-time executor: one thread per stage on the wall clock, a watchdog thread, a robot.
+
+Each stage thread sleeps until its tick ``tau_k`` (clock zero = run start, the same zero as the
+robot's capture times), runs :meth:`PolicyStepper.run_tick` -- the same code as the virtual
+clock -- and, for the last stage, sends the action to the robot. A tick that finishes after the
+next tick was due is a deadline miss; the stage then runs the newest due tick and skips the
+older ones (counted), so a slow stage never builds a backlog and the fast stage never waits for
+it: downstream stages read whatever output is *available* at their tick.
+
+Threading on a small CPU: every stage thread sets torch intra-op threads to 1
+(``ExecutorConfig.intra_op_threads``), so a large slow model cannot grab every core and starve
+the fast loop; torch releases the GIL inside its kernels, so the stages run in parallel. The
+interpreter's GIL switch interval is lowered (``gil_switch_interval_s``) while running so a
+waking fast thread gets the GIL quickly from a thread busy in Python code.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import torch
+
+from mrest.policy_api import StagedPolicy
+from mrest.runtime.clock import WallClock
+from mrest.runtime.metrics import RunMetrics
+from mrest.runtime.robots.base import Robot
+from mrest.runtime.stepper import PolicyStepper, action_to_numpy
+from mrest.runtime.watchdog import Trip, Watchdog, WatchdogConfig
+from mrest.schedule import num_ticks, tick_time_ns
+from mrest.streams import StageSpec
+
+
+@dataclass(frozen=True)
+class ExecutorConfig:
+    """How the real-time runtime runs a policy."""
+
+    rates_hz: dict[str, float] = field(default_factory=dict)
+    """Per-stage rate overrides (e.g. ``{"fast": 200.0}``); others keep the policy's rates."""
+    intra_op_threads: int = 1
+    """torch intra-op threads set in every stage thread (1: stages do not starve each other)."""
+    gil_switch_interval_s: float = 0.0005
+    """``sys.setswitchinterval`` while running (Python's default is 5 ms)."""
+    buffer_seconds: float = 2.0
+    """How much history every stream ring buffer keeps."""
+    watchdog: WatchdogConfig = field(default_factory=WatchdogConfig)
+    """When to trip and hold."""
+    required_streams: tuple[str, ...] | None = None
+    """Streams whose staleness trips the watchdog; default every stream a stage reads."""
+    status_interval_s: float = 0.5
+    """How often the status callback is called."""
+
+
+@dataclass
+class RunResult:
+    """What a run did."""
+
+    duration_s: float
+    metrics: RunMetrics
+    trip: Trip | None
+    interrupted: bool
+    rejected_nonfinite: dict[str, int]
+    rejected_out_of_order: dict[str, int]
+    stages: tuple[StageSpec, ...]
+
+    def summary(self, per_action: bool = True) -> dict[str, Any]:
+        out = self.metrics.summary(self.duration_s, per_action)
+        out["trip"] = None if self.trip is None else self.trip.to_dict()
+        out["interrupted"] = self.interrupted
+        out["rejected_nonfinite"] = self.rejected_nonfinite
+        out["rejected_out_of_order"] = self.rejected_out_of_order
+        out["stage_specs"] = [s.to_dict() for s in self.stages]
+        return out
+
+
+StatusCallback = Callable[[float, "Executor"], None]
+
+
+class Executor:
+    """Runs a staged policy against a robot in real time (see module docstring)."""
+
+    def __init__(self, policy: StagedPolicy, robot: Robot,
+                 config: ExecutorConfig | None = None, instruction: str = ""):
+        self.config = config or ExecutorConfig()
+        stages = tuple(replace(s, rate_hz=self.config.rates_hz.get(s.name, s.rate_hz))
+                       for s in policy.stages)
+        unknown = set(self.config.rates_hz) - {s.name for s in stages}
+        if unknown:
+            raise ValueError(f"rate given for unknown stages {sorted(unknown)}")
+        self.robot = robot
+        self.clock = WallClock()
+        self.stepper = PolicyStepper(policy, robot.stream_specs, stages, instruction,
+                                     self.config.buffer_seconds)
+        self.stages = stages
+        self.metrics = RunMetrics({s.name: s.rate_hz for s in stages}, stages[-1].name)
+        self.watchdog = Watchdog(self.config.watchdog, self.stepper.streams,
+                                 self.config.required_streams)
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+
+    # ---------------------------------------------------------------- threads
+
+    def _trip(self, trip: Trip | None) -> None:
+        if trip is not None:
+            self.robot.hold()
+            self._stop.set()
+
+    def _stage_loop(self, spec: StageSpec) -> None:
+        torch.set_num_threads(self.config.intra_op_threads)
+        is_action = spec.name == self.stepper.action_stage
+        k = 0
+        while True:
+            if not self.clock.sleep_until(int(tick_time_ns(k, spec.rate_hz)), self._stop):
+                return
+            try:
+                rec = self.stepper.run_tick(spec.name, k, self.clock.now_ns)
+                if is_action and not self._stop.is_set():
+                    newest = self.stepper.outputs[spec.name].newest()
+                    assert newest is not None and newest.k == k
+                    self.robot.apply_action(action_to_numpy(newest.value), self.clock.now_ns())
+            except Exception as e:  # any stage fault: hold and report
+                self._trip(self.watchdog.note_error(spec.name, e, self.clock.now_ns()))
+                return
+            missed = rec.end_ns > int(tick_time_ns(k + 1, spec.rate_hz))
+            nxt = max(k + 1, num_ticks(spec.rate_hz, rec.end_ns) - 1)
+            self.metrics.add(rec, missed, nxt - k - 1)
+            self._trip(self.watchdog.note_tick(spec.name, missed, rec.end_ns))
+            k = nxt
+
+    def _watchdog_loop(self) -> None:
+        period = round(1e9 / self.config.watchdog.check_hz)
+        t = 0
+        while self.clock.sleep_until(t, self._stop):
+            now = self.clock.now_ns()
+            self._trip(self.watchdog.check_streams(now))
+            errs = self.robot.errors()
+            if errs:
+                self._trip(self.watchdog._set(Trip("robot_error", "robot", errs[0], now)))
+            t = now + period
+
+    # ---------------------------------------------------------------- run
+
+    def request_stop(self) -> None:
+        self._stop.set()
+
+    def run(self, duration_s: float, on_status: StatusCallback | None = None) -> RunResult:
+        """Run for ``duration_s`` (or until a trip / :meth:`request_stop` / Ctrl-C)."""
+        old_switch = sys.getswitchinterval()
+        sys.setswitchinterval(self.config.gil_switch_interval_s)
+        interrupted = False
+        self.clock.restart()
+        self.robot.start(self.clock, self.stepper.observe)
+        self._threads = [threading.Thread(target=self._stage_loop, args=(s,),
+                                          name=f"stage-{s.name}", daemon=True)
+                         for s in self.stages]
+        self._threads.append(threading.Thread(target=self._watchdog_loop, name="watchdog",
+                                              daemon=True))
+        for t in self._threads:
+            t.start()
+        end_ns = round(duration_s * 1e9)
+        try:
+            while not self._stop.is_set() and self.clock.now_ns() < end_ns:
+                self._stop.wait(min(self.config.status_interval_s,
+                                    max(0.0, (end_ns - self.clock.now_ns()) / 1e9)))
+                if on_status is not None:
+                    on_status(self.clock.now_ns() / 1e9, self)
+        except KeyboardInterrupt:
+            interrupted = True
+        finally:
+            elapsed = min(self.clock.now_ns(), end_ns) / 1e9
+            self._stop.set()
+            for t in self._threads:
+                t.join(timeout=10.0)
+            self.robot.stop()
+            sys.setswitchinterval(old_switch)
+        bufs = self.stepper.streams
+        return RunResult(
+            duration_s=elapsed, metrics=self.metrics, trip=self.watchdog.trip,
+            interrupted=interrupted,
+            rejected_nonfinite={s: b.rejected_nonfinite for s, b in bufs.items()},
+            rejected_out_of_order={s: b.rejected_out_of_order for s, b in bufs.items()},
+            stages=self.stages,
+        )
+
+    def status_line(self, t_s: float) -> str:
+        """One line: achieved rate per stage, fast-loop lateness, misses, rejects, trip."""
+        parts = [f"t={t_s:6.1f}s"]
+        for s in self.stages:
+            recs = self.metrics.of(s.name)
+            parts.append(f"{s.name} {len(recs) / max(t_s, 1e-9):6.1f}Hz")
+        c = self.metrics.counters
+        parts.append("miss " + "/".join(str(c[s.name].deadline_misses) for s in self.stages))
+        rej = sum(b.rejected_nonfinite for b in self.stepper.streams.values())
+        parts.append(f"rejected {rej}")
+        if self.watchdog.trip is not None:
+            parts.append(f"TRIPPED: {self.watchdog.trip.cause} ({self.watchdog.trip.source})")
+        return " | ".join(parts)

@@ -1,0 +1,1 @@
+"""Robots the runtime drives: the interface, a real-time MuJoCo simulation, and a replayer."""

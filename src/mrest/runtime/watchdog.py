@@ -1,0 +1,100 @@
+"""Safety watchdog: trips on a stale required stream, N missed deadlines in a row, or a stage
+that raised. The first trip wins and is kept with its cause; the executor then holds the robot.
+
+Clock-agnostic: callers pass the current time, so the rules are tested on a virtual clock.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass
+
+from mrest.runtime.buffers import StreamBuffer
+
+
+@dataclass(frozen=True)
+class WatchdogConfig:
+    """When the watchdog trips."""
+
+    stale_periods: float = 3.0
+    """A required stream trips when its newest sample is older than this many nominal periods."""
+    max_consecutive_misses: int = 5
+    """A stage trips after this many deadline misses in a row."""
+    check_hz: float = 500.0
+    """How often the executor's watchdog thread checks the streams."""
+    startup_grace_s: float = 0.5
+    """Time after the start during which a stream that has not yet published is not stale
+    (a robot's first camera frame can take a moment)."""
+
+
+@dataclass(frozen=True)
+class Trip:
+    """Why the watchdog tripped."""
+
+    cause: str
+    """``"stale_stream"``, ``"deadline_misses"`` or ``"stage_error"``."""
+    source: str
+    """The stream or stage at fault."""
+    detail: str
+    """Human-readable explanation."""
+    t_ns: int
+    """Clock time of detection."""
+
+    def to_dict(self) -> dict[str, object]:
+        return asdict(self)
+
+
+class Watchdog:
+    """Applies the three rules; thread-safe, and the first trip is final."""
+
+    def __init__(self, config: WatchdogConfig, buffers: Mapping[str, StreamBuffer],
+                 required: tuple[str, ...] | None = None, start_ns: int = 0):
+        self.config = config
+        self.buffers = dict(buffers)
+        self.required = tuple(required if required is not None else sorted(self.buffers))
+        self.start_ns = start_ns
+        self._misses: dict[str, int] = {}
+        self._lock = threading.Lock()
+        self.trip: Trip | None = None
+
+    def stale_limit_ns(self, stream: str) -> int:
+        return round(self.config.stale_periods * self.buffers[stream].spec.period_ns)
+
+    def _set(self, trip: Trip) -> Trip:
+        with self._lock:
+            if self.trip is None:
+                self.trip = trip
+            return self.trip
+
+    def check_streams(self, now_ns: int) -> Trip | None:
+        """Trip if a required stream's newest sample is older than its limit at ``now_ns``."""
+        grace_end = self.start_ns + round(self.config.startup_grace_s * 1e9)
+        for s in self.required:
+            last = self.buffers[s].latest_time_ns()
+            limit = self.stale_limit_ns(s)
+            if last is None:
+                if now_ns > grace_end + limit:
+                    return self._set(Trip("stale_stream", s, f"stream {s!r} never published "
+                                          f"(waited {(now_ns - self.start_ns) / 1e6:.1f} ms)",
+                                          now_ns))
+                continue
+            if now_ns - last > limit:
+                return self._set(Trip(
+                    "stale_stream", s,
+                    f"stream {s!r}: newest sample is {(now_ns - last) / 1e6:.2f} ms old, limit "
+                    f"{limit / 1e6:.2f} ms ({self.config.stale_periods:g} periods)", now_ns))
+        return None
+
+    def note_tick(self, stage: str, missed_deadline: bool, now_ns: int) -> Trip | None:
+        """Count a stage's deadline misses in a row; trip at the configured number."""
+        n = self._misses.get(stage, 0) + 1 if missed_deadline else 0
+        self._misses[stage] = n
+        if n >= self.config.max_consecutive_misses:
+            return self._set(Trip("deadline_misses", stage,
+                                  f"stage {stage!r} missed {n} deadlines in a row", now_ns))
+        return None
+
+    def note_error(self, stage: str, error: BaseException, now_ns: int) -> Trip:
+        return self._set(Trip("stage_error", stage,
+                              f"stage {stage!r} raised {type(error).__name__}: {error}", now_ns))

@@ -1,0 +1,111 @@
+"""The threaded executor on the wall clock: short runs, loose timing bounds, real faults."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+import torch
+from staged_convnet import StagedConvNet, coarse_like_streams
+
+from mrest.runtime.executor import Executor, ExecutorConfig
+from mrest.runtime.robots.replay import ReplayRobot
+from mrest.runtime.watchdog import WatchdogConfig
+
+torch.set_num_threads(1)
+SPECS = coarse_like_streams()
+
+
+def make_robot() -> ReplayRobot:
+    rng = np.random.default_rng(0)
+    frames = {
+        s: (rng.integers(0, 256, (8, *spec.shape), dtype=np.uint8) if spec.dtype == "uint8"
+            else rng.standard_normal((50, *spec.shape)).astype(np.float32))
+        for s, spec in SPECS.items()
+    }
+    return ReplayRobot.periodic(SPECS, frames)
+
+
+def run_with(policy, robot, seconds: float, at: float | None = None, fault=None, **cfg):
+    config = ExecutorConfig(watchdog=WatchdogConfig(startup_grace_s=0.2), **cfg)
+    ex = Executor(policy, robot, config)
+    if fault is not None:
+        threading.Timer(at, fault).start()
+    return ex.run(seconds), ex
+
+
+def test_runs_every_stage_near_its_rate_and_sends_clipped_actions() -> None:
+    robot = make_robot()
+    res, _ = run_with(StagedConvNet(), robot, 1.5)
+    assert res.trip is None, res.trip
+    s = res.summary()["stages"]
+    for name, hz in (("slow", 5), ("mid", 20), ("fast", 75)):
+        assert s[name]["achieved_hz"] > 0.5 * hz, (name, s[name])
+    assert len(robot.commands) == s["fast"]["ticks"]
+    steps = np.diff([c.target for c in robot.commands], axis=0)
+    assert (np.linalg.norm(steps, axis=1) <= robot.limits.max_speed_m_s / 75 + 1e-9).all()
+    st = res.summary()["action_staleness_ms"]
+    assert set(st) == set(SPECS) and st["third_person_rgb"]["p50"] > st["force_torque"]["p50"]
+
+
+class RaisingPolicy(StagedConvNet):
+    def __init__(self, fail_after_s: float):
+        super().__init__()
+        self.fail_at = time.monotonic() + fail_after_s
+
+    def stage_forward(self, stage, inputs):
+        if stage == "mid" and time.monotonic() > self.fail_at:
+            raise RuntimeError("wrist camera decoder exploded")
+        return super().stage_forward(stage, inputs)
+
+
+def test_a_stage_that_raises_trips_and_the_robot_holds() -> None:
+    robot = make_robot()
+    res, _ = run_with(RaisingPolicy(0.4), robot, 3.0)
+    assert res.trip is not None and res.trip.cause == "stage_error"
+    assert res.trip.source == "mid" and "exploded" in res.trip.detail
+    assert robot.held and res.duration_s < 2.0  # the run ended at the trip, not at 3 s
+    after = [c for c in robot.commands if c.t_ns > res.trip.t_ns]
+    assert all(np.array_equal(c.target, robot.commands[-1].target) for c in after)
+
+
+def test_a_stream_that_stops_trips_within_its_limit() -> None:
+    robot = make_robot()
+    res, ex = run_with(StagedConvNet(), robot, 3.0, at=0.5,
+                       fault=lambda: robot.silenced.add("force_torque"))
+    assert res.trip is not None and (res.trip.cause, res.trip.source) == \
+        ("stale_stream", "force_torque")
+    last = ex.stepper.streams["force_torque"].latest_time_ns()
+    limit = ex.watchdog.stale_limit_ns("force_torque")  # 3 periods = 12 ms
+    late = res.trip.t_ns - last
+    # Never early; detection latency is the check period plus scheduling noise on a busy box.
+    assert limit < late < limit + 100_000_000, late
+    assert robot.held
+
+
+def test_nan_force_torque_samples_are_rejected_and_never_reach_the_policy() -> None:
+    seen: list[bool] = []
+
+    class Checking(StagedConvNet):
+        def stage_forward(self, stage, inputs):
+            if stage == "fast":
+                seen.append(bool(torch.isfinite(inputs.streams["force_torque"]).all()))
+            return super().stage_forward(stage, inputs)
+
+    robot = make_robot()
+    res, _ = run_with(Checking(), robot, 2.0, at=0.4,
+                      fault=lambda: robot.corrupt.update(
+                          force_torque=np.full(6, np.nan, np.float32)))
+    assert res.rejected_nonfinite["force_torque"] > 0
+    assert seen and all(seen)
+    assert res.trip is not None and res.trip.source == "force_torque"
+
+
+@pytest.mark.parametrize("stage", ["fast"])
+def test_rate_override_and_unknown_stage(stage) -> None:
+    with pytest.raises(ValueError, match="unknown stages"):
+        Executor(StagedConvNet(), make_robot(), ExecutorConfig(rates_hz={"nope": 1.0}))
+    ex = Executor(StagedConvNet(), make_robot(), ExecutorConfig(rates_hz={stage: 200.0}))
+    assert ex.stages[-1].rate_hz == 200.0
