@@ -727,9 +727,10 @@ class Dataset:
         try:
             return np.asarray(arr[a:b])
         except Exception as e:  # a truncated chunk surfaces as a codec error
-            raise DatasetError(f"cannot decode {which} samples {a}..{b}: {type(e).__name__}: "
-                               f"{e} (corrupted or truncated chunk)", path=self.path,
-                               episode=episode, stream=stream) from e
+            first = a - self._extent(episode, stream).start
+            raise DatasetError(f"cannot decode {which} of samples {first}..{first + b - a - 1}: "
+                               f"{type(e).__name__}: {e} (corrupted or truncated chunk)",
+                               path=self.path, episode=episode, stream=stream) from e
 
     def _load_block(self, episode: int, stream: str, j: int) -> np.ndarray:
         """Decode block ``j`` of an episode's stream and verify its crc32 (no caching)."""
