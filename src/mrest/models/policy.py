@@ -1,0 +1,354 @@
+"""The MResT policy: three stages over streams at different spatial and temporal resolutions.
+
+    slow (e.g. 5 Hz)   third-person RGB -> frozen VLM tokens (B, L, N, D)
+                       -> trainable FiLM(text) + projection per layer, summed -> (B, N, W)
+    mid  (e.g. 20 Hz)  wrist RGB -> FiLM ResNet-18 -> (B, Nw, W) tokens;
+                       two cross-attending camera transformers over (slow tokens, wrist tokens)
+                       -> two CLS vectors (B, 2, W)
+    fast (e.g. 75 Hz)  force-torque + proprio (windowed) -> linear (B, W);
+                       concat with the two CLS (B, 3W) -> MLP -> action in env units
+
+Stream names come from the stage specs (stage 0, 1, 2 = slow, mid, fast), never from constants.
+Missing inputs (mask True) are replaced by learned "missing" embeddings. The normaliser lives
+inside (``self.normalizer``). Training, evaluation and the runtime call the same per-stage code.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from mrest.configs import AugmentConfig, PolicyConfig
+from mrest.data import augment as aug
+from mrest.models.film import FiLM
+from mrest.models.fusion import CameraFusion
+from mrest.models.head import ActionHead, VectorEmbed
+from mrest.models.normalize import Normalizer
+from mrest.models.vlm.base import VLMBackbone
+from mrest.models.wrist import WristEncoder
+from mrest.policy_api import StageInputs
+from mrest.streams import StageSpec, StreamKind, StreamSpec, validate_stages
+
+WRIST_MEAN, WRIST_STD = 0.5, 0.25
+
+
+@dataclass
+class TrainBatch:
+    """A rate-aware training batch: distinct slow rows, distinct mid rows, all fast rows.
+
+    Grouping means each wrist frame passes the CNN once per group of fast ticks that share
+    its mid tick, and each slow tick's tokens are computed (or read from the cache) once.
+    """
+
+    slow: StageInputs
+    """Bs distinct slow ticks (third-person images; may be empty when features are given)."""
+    mid: StageInputs
+    """Bm distinct mid ticks; ``upstream_missing[slow]`` (Bm,) says if no slow output existed."""
+    fast: StageInputs
+    """Bf control ticks; ``upstream_missing[mid]`` (Bf,)."""
+    mid_to_slow: torch.Tensor
+    """(Bm,) long: row of ``slow`` each mid row reads (any valid row where missing)."""
+    fast_to_mid: torch.Tensor
+    """(Bf,) long: row of ``mid`` each fast row reads."""
+    action: torch.Tensor
+    """(Bf, A) float32 action labels in env units."""
+    slow_features: torch.Tensor | None = None
+    """(Bs, L, N, D) cached frozen VLM features of the chosen crop (None = compute them)."""
+
+
+class SlowAdapter(nn.Module):
+    """Per-layer projection + FiLM(text) of frozen VLM tokens, summed (as CLIPSeg combines)."""
+
+    def __init__(self, layers: int, vlm_width: int, text_dim: int, tokens: int, width: int):
+        super().__init__()
+        self.proj = nn.ModuleList(nn.Linear(vlm_width, width) for _ in range(layers))
+        self.film = nn.ModuleList(FiLM(text_dim, width) for _ in range(layers))
+        self.pos = nn.Parameter(torch.randn(1, tokens, width) * 0.02)
+        self.norm = nn.LayerNorm(width)
+
+    def forward(self, feats: torch.Tensor, text: torch.Tensor) -> torch.Tensor:
+        """feats: (B, L, N, D); text: (B, T) -> (B, N, W)."""
+        out = 0.0
+        for i, (proj, film) in enumerate(zip(self.proj, self.film, strict=True)):
+            out = out + film(proj(feats[:, i]), text)
+        return self.norm(out + self.pos)
+
+
+def _last(x: torch.Tensor) -> torch.Tensor:
+    """(B, window, ...) -> (B, ...): the latest sample of a window."""
+    return x[:, -1]
+
+
+class MResTPolicy(nn.Module):
+    """Implements :class:`mrest.policy_api.StagedPolicy`; see the module docstring."""
+
+    def __init__(self, cfg: PolicyConfig, streams: dict[str, StreamSpec],
+                 stages: tuple[StageSpec, ...], backbone: VLMBackbone,
+                 augment: AugmentConfig | None = None, finetune_vlm: bool = False,
+                 action_stream: str | None = None):
+        super().__init__()
+        validate_stages(stages, streams)
+        if len(stages) != 3:
+            raise ValueError(f"MResT needs 3 stages (slow, mid, fast), got {len(stages)}")
+        self.cfg = cfg
+        self.aug_cfg = augment or AugmentConfig(enabled=False)
+        self.stages = tuple(stages)
+        self.streams = dict(streams)
+        self.finetune_vlm = bool(finetune_vlm)
+        slow, mid, fast = self.stages
+        self.slow_name, self.mid_name, self.fast_name = slow.name, mid.name, fast.name
+        self.tp_stream = self._single_rgb(slow)
+        self.wrist_stream = self._single_rgb(mid)
+        self.vector_streams = tuple(s for s in fast.streams
+                                    if self.streams[s].kind != StreamKind.RGB)
+        if not self.vector_streams:
+            raise ValueError(f"fast stage {fast.name!r} reads no vector streams")
+        if action_stream is None:
+            acts = [s.name for s in self.streams.values() if s.kind == StreamKind.ACTION]
+            if len(acts) != 1:
+                raise ValueError(f"need exactly one action stream, found {acts}")
+            action_stream = acts[0]
+        self.action_stream = action_stream
+        self.action_dim = int(self.streams[action_stream].shape[0])
+
+        w = cfg.width
+        self.backbone = backbone
+        if not self.finetune_vlm:
+            backbone.freeze()
+        self.tp_size = int(cfg.image_size or backbone.image_size)
+        self.tp_geom = aug.CropGeometry.for_size(self.tp_size, self.aug_cfg.resize_ratio,
+                                                 self.aug_cfg.shift_ratio)
+        self.tp_offsets = self.tp_geom.grid_offsets(self.aug_cfg.third_person_offsets)
+        self.wrist_geom = aug.CropGeometry.for_size(cfg.wrist_image_size,
+                                                    self.aug_cfg.resize_ratio,
+                                                    self.aug_cfg.shift_ratio)
+        self.jitter = aug.JitterParams(p=self.aug_cfg.jitter_p,
+                                       brightness=self.aug_cfg.brightness,
+                                       contrast=self.aug_cfg.contrast,
+                                       saturation=self.aug_cfg.saturation, hue=self.aug_cfg.hue,
+                                       grayscale_p=self.aug_cfg.grayscale_p)
+
+        self.slow_adapter = SlowAdapter(len(backbone.layers), backbone.width, backbone.text_dim,
+                                        backbone.num_tokens, w)
+        self.slow_missing = nn.Parameter(torch.randn(1, backbone.num_tokens, w) * 0.02)
+        self.wrist = WristEncoder(backbone.text_dim, w, cfg.wrist_image_size, cfg.wrist_widths,
+                                  cfg.wrist_blocks, cfg.wrist_stem_pool)
+        self.wrist_missing = nn.Parameter(torch.randn(1, self.wrist.num_tokens, w) * 0.02)
+        self.fusion = CameraFusion(w, cfg.fusion_layers, cfg.heads, cfg.ff_dim, cfg.dropout)
+        self.mid_missing = nn.Parameter(torch.randn(1, 2, w) * 0.02)
+
+        dims = {s: int(torch.tensor(self.streams[s].shape).prod()) for s in self.vector_streams}
+        in_dim = sum(fast.window(s) * d for s, d in dims.items())
+        self.vector_embed = VectorEmbed(in_dim, w)
+        self.vector_missing = nn.ParameterDict(
+            {s: nn.Parameter(torch.zeros(d)) for s, d in dims.items()})
+        self.head = ActionHead(3 * w, self.action_dim, cfg.head_hidden, cfg.head_layers)
+        self.normalizer = Normalizer({**dims, action_stream: self.action_dim})
+        self._text_cache: dict[str, torch.Tensor] = {}
+
+    # ------------------------------------------------------------------ plumbing
+    def _single_rgb(self, stage: StageSpec) -> str:
+        rgb = [s for s in stage.streams if self.streams[s].kind == StreamKind.RGB]
+        if len(rgb) != 1:
+            raise ValueError(f"stage {stage.name!r} must read exactly one RGB stream, got {rgb}")
+        return rgb[0]
+
+    @property
+    def device(self) -> torch.device:
+        return self.head.mlp[-1].weight.device
+
+    def train(self, mode: bool = True) -> MResTPolicy:
+        super().train(mode)
+        if not self.finetune_vlm:
+            self.backbone.eval()  # frozen: always eval mode
+        return self
+
+    def trainable_parameters(self) -> list[nn.Parameter]:
+        """What the optimiser gets: everything but the frozen backbone."""
+        return [p for n, p in self.named_parameters()
+                if p.requires_grad and (self.finetune_vlm or not n.startswith("backbone."))]
+
+    def reset(self) -> None:
+        """No per-episode state: stage outputs are cached by the caller."""
+
+    @property
+    def augmenting(self) -> bool:
+        return self.training and self.aug_cfg.enabled
+
+    # ------------------------------------------------------------------ text
+    def text_embedding(self, texts: list[str]) -> torch.Tensor:
+        """list of B instructions -> (B, T); memoised per string while the VLM is frozen."""
+        if self.finetune_vlm:
+            return self.backbone.text_features(list(texts)).to(self.device)
+        todo = sorted({t for t in texts if t not in self._text_cache})
+        if todo:
+            with torch.no_grad():
+                emb = self.backbone.text_features(todo).float()
+            for t, e in zip(todo, emb, strict=True):
+                self._text_cache[t] = e.to(self.device)
+        return torch.stack([self._text_cache[t].to(self.device) for t in texts])
+
+    # ------------------------------------------------------------------ slow
+    def third_person_view(self, images: torch.Tensor, offsets: torch.Tensor | None = None
+                          ) -> torch.Tensor:
+        """(B, H, W, 3) uint8 -> (B, 3, S, S) float geometric view (no pixel-level change)."""
+        return aug.view(aug.to_float_nchw(images.to(self.device)), self.tp_geom, offsets)
+
+    def vlm_features(self, images: torch.Tensor, offsets: torch.Tensor | None = None
+                     ) -> torch.Tensor:
+        """(B, H, W, 3) uint8 -> (B, L, N, D) backbone tokens of the given crop (centre)."""
+        x = self.third_person_view(images, offsets)
+        if self.finetune_vlm:
+            return self.backbone.image_features(x)
+        with torch.no_grad():
+            return self.backbone.image_features(x).float()
+
+    def random_tp_offsets(self, batch: int) -> torch.Tensor:
+        """(B, 2) crop offsets drawn from the fixed set the feature cache stores."""
+        pick = torch.randint(0, len(self.tp_offsets), (batch,))
+        return torch.tensor(self.tp_offsets, dtype=torch.long)[pick]
+
+    def slow_forward(self, inputs: StageInputs, features: torch.Tensor | None = None
+                     ) -> torch.Tensor:
+        """-> (B, N, W) tokens. ``features`` (B, L, N, D) skips the backbone (feature cache)."""
+        text = self.text_embedding(inputs.instruction)
+        if features is None:
+            images = _last(inputs.streams[self.tp_stream])
+            offsets = self.random_tp_offsets(images.shape[0]) if self.augmenting else None
+            features = self.vlm_features(images, offsets)
+        tokens = self.slow_adapter(features.to(self.device).float(), text)
+        missing = inputs.stream_missing.get(self.tp_stream)
+        return self._fill(tokens, None if missing is None else _last(missing), self.slow_missing)
+
+    # ------------------------------------------------------------------ mid
+    def wrist_input(self, images: torch.Tensor) -> torch.Tensor:
+        """(B, H, W, 3) uint8 -> (B, 3, S, S) normalised; augmented (asymmetric) in training."""
+        x = aug.to_float_nchw(images.to(self.device))
+        if self.augmenting:
+            x = aug.view(x, self.wrist_geom, aug.random_offsets(x.shape[0], self.wrist_geom))
+            x = aug.pixel_augment(x, self.jitter)
+        else:
+            x = aug.view(x, self.wrist_geom)
+        return (x - WRIST_MEAN) / WRIST_STD
+
+    def mid_forward(self, inputs: StageInputs, slow_tokens: torch.Tensor | None,
+                    slow_missing: torch.Tensor | None) -> torch.Tensor:
+        """-> (B, 2, W): CLS of the third-person and of the wrist transformer."""
+        text = self.text_embedding(inputs.instruction)
+        images = _last(inputs.streams[self.wrist_stream])
+        bsz = images.shape[0]
+        wrist = self.wrist(self.wrist_input(images), text)          # (B, Nw, W)
+        wmiss = inputs.stream_missing.get(self.wrist_stream)
+        wrist = self._fill(wrist, None if wmiss is None else _last(wmiss), self.wrist_missing)
+        if slow_tokens is None:
+            slow_tokens = self.slow_missing.expand(bsz, -1, -1)
+        else:
+            slow_tokens = self._fill(slow_tokens.to(self.device), slow_missing,
+                                     self.slow_missing)
+        return self.fusion(slow_tokens, wrist)
+
+    # ------------------------------------------------------------------ fast
+    def fast_raw(self, inputs: StageInputs, mid_out: torch.Tensor | None,
+                 mid_missing: torch.Tensor | None) -> torch.Tensor:
+        """-> (B, A) head outputs: normalised continuous dims, gripper logit if discrete."""
+        parts = []
+        for s in self.vector_streams:
+            x = inputs.streams[s].to(self.device).float()           # (B, k, *shape)
+            x = self.normalizer.normalize(s, x.flatten(2))          # (B, k, d)
+            miss = inputs.stream_missing.get(s)
+            if miss is not None:
+                x = torch.where(miss.to(self.device)[..., None], self.vector_missing[s], x)
+            parts.append(x.flatten(1))
+        vec = self.vector_embed(torch.cat(parts, dim=1))            # (B, W)
+        bsz = vec.shape[0]
+        if mid_out is None:
+            mid_out = self.mid_missing.expand(bsz, -1, -1)
+        else:
+            mid_out = self._fill(mid_out.to(self.device), mid_missing, self.mid_missing)
+        return self.head(torch.cat([mid_out.flatten(1), vec], dim=1))
+
+    def to_action(self, raw: torch.Tensor) -> torch.Tensor:
+        """(B, A) head outputs -> (B, A) action in env units."""
+        act = self.normalizer.unnormalize(self.action_stream, raw)
+        gi = self.normalizer.discrete_gripper
+        if gi is not None:
+            lo, hi = self.normalizer.gripper_values
+            act[:, gi] = torch.where(raw[:, gi] > 0, hi, lo)
+        return act
+
+    # ------------------------------------------------------------------ StagedPolicy
+    def stage_forward(self, stage: str, inputs: StageInputs) -> Any:
+        """slow -> (B, N, W) tokens; mid -> (B, 2, W) CLS pair; fast -> (B, A) env action."""
+        if stage == self.slow_name:
+            return self.slow_forward(inputs)
+        if stage == self.mid_name:
+            return self.mid_forward(inputs, inputs.upstream.get(self.slow_name),
+                                    inputs.upstream_missing.get(self.slow_name))
+        if stage == self.fast_name:
+            raw = self.fast_raw(inputs, inputs.upstream.get(self.mid_name),
+                                inputs.upstream_missing.get(self.mid_name))
+            return self.to_action(raw)
+        raise KeyError(f"unknown stage {stage!r}; stages: {[s.name for s in self.stages]}")
+
+    def monolithic_action(self, slow: StageInputs, mid: StageInputs, fast: StageInputs
+                          ) -> torch.Tensor:
+        """The whole chain in one call (no caching): one row per control tick -> (B, A)."""
+        slow_tokens = self.slow_forward(slow)
+        mid_out = self.mid_forward(mid, slow_tokens, mid.upstream_missing.get(self.slow_name))
+        raw = self.fast_raw(fast, mid_out, fast.upstream_missing.get(self.mid_name))
+        return self.to_action(raw)
+
+    # ------------------------------------------------------------------ training
+    def forward(self, batch: TrainBatch) -> tuple[torch.Tensor, dict[str, float]]:
+        """Behaviour-cloning loss over a rate-aware batch -> (loss, info)."""
+        dev = self.device
+        slow_tokens = self.slow_forward(batch.slow, batch.slow_features)       # (Bs, N, W)
+        mid_slow = slow_tokens[batch.mid_to_slow.to(dev)]                      # (Bm, N, W)
+        mid_out = self.mid_forward(batch.mid, mid_slow,
+                                   batch.mid.upstream_missing.get(self.slow_name))
+        fast_mid = mid_out[batch.fast_to_mid.to(dev)]                          # (Bf, 2, W)
+        raw = self.fast_raw(batch.fast, fast_mid,
+                            batch.fast.upstream_missing.get(self.mid_name))    # (Bf, A)
+        return self.bc_loss(raw, batch.action.to(dev))
+
+    def bc_loss(self, raw: torch.Tensor, action: torch.Tensor
+                ) -> tuple[torch.Tensor, dict[str, float]]:
+        """MSE on normalised continuous dims + BCE on a discrete gripper."""
+        target = self.normalizer.normalize(self.action_stream, action.float())
+        gi = self.normalizer.discrete_gripper
+        cont = torch.ones(self.action_dim, dtype=torch.bool, device=raw.device)
+        info: dict[str, float] = {}
+        loss = raw.new_zeros(())
+        if gi is not None:
+            cont[gi] = False
+            hi = self.normalizer.gripper_values[1]
+            g_target = (action[:, gi] >= hi - 1e-6).float()
+            g_loss = F.binary_cross_entropy_with_logits(raw[:, gi], g_target)
+            loss = loss + g_loss
+            info["loss_gripper"] = float(g_loss.detach())
+            info["gripper_acc"] = float(((raw[:, gi] > 0).float() == g_target).float().mean())
+        if cont.any():
+            mse = F.mse_loss(raw[:, cont], target[:, cont])
+            loss = loss + mse
+            info["loss_mse"] = float(mse.detach())
+        info["loss"] = float(loss.detach())
+        return loss, info
+
+    # ------------------------------------------------------------------ helpers
+    @staticmethod
+    def _fill(x: torch.Tensor, missing: torch.Tensor | None, learned: torch.Tensor
+              ) -> torch.Tensor:
+        """Replace rows where ``missing`` (B,) is True by the learned embedding."""
+        if missing is None:
+            return x
+        m = missing.to(x.device).view(-1, *([1] * (x.dim() - 1)))
+        return torch.where(m, learned.expand_as(x), x)
+
+    def checkpoint_state(self) -> dict[str, torch.Tensor]:
+        """Weights to save: the frozen backbone is identified by hash instead of copied."""
+        return {k: v for k, v in self.state_dict().items()
+                if self.finetune_vlm or not k.startswith("backbone.")}

@@ -1,0 +1,200 @@
+"""The MResT policy: shapes, staged == monolithic under the schedule, missing inputs, frozen VLM."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from model_test_utils import tiny_augment, tiny_policy_cfg, tiny_stages, tiny_streams
+
+from mrest.models.policy import MResTPolicy, TrainBatch
+from mrest.models.vlm import build_backbone
+from mrest.policy_api import StagedPolicy, StageInputs
+from mrest.schedule import IncrementalSchedule, schedule_episode
+from mrest.streams import NS_PER_S
+
+INSTR = "pick up the red block"
+
+
+def make_policy(clip_dir, first_person="wrist_rgb", latency=(0.0, 0.0, 0.0), ft_window=1,
+                finetune=False) -> MResTPolicy:
+    from dataclasses import replace
+
+    from mrest.models.factory import with_ft_window
+
+    streams = tiny_streams(first_person=first_person)
+    stages = with_ft_window(tiny_stages(first_person, latency), streams, ft_window)
+    torch.manual_seed(0)
+    vlm = build_backbone("hf-clip", path=clip_dir)
+    return MResTPolicy(replace(tiny_policy_cfg(), ft_window=ft_window), streams, stages, vlm,
+                       augment=tiny_augment(), finetune_vlm=finetune)
+
+
+def fake_episode(streams, seconds=1.0, seed=0):
+    rng = np.random.default_rng(seed)
+    times, data = {}, {}
+    for name, spec in streams.items():
+        n = int(seconds * spec.rate_hz)
+        period = NS_PER_S / spec.rate_hz
+        # jittered capture, first sample a little after 0 so early ticks see "missing"
+        t = (np.arange(n) * period + rng.uniform(0.2, 0.9, n) * period).astype(np.int64)
+        times[name] = t
+        if spec.dtype == "uint8":
+            data[name] = rng.integers(0, 256, (n, *spec.shape), dtype=np.uint8)
+        else:
+            data[name] = rng.normal(size=(n, *spec.shape)).astype(np.float32)
+    return times, data
+
+
+def inputs_from(data, stream_idx: dict[str, tuple[int, ...]]) -> StageInputs:
+    """One-row StageInputs from sample indices (-1 = missing -> zeros + mask)."""
+    si = StageInputs(instruction=[INSTR])
+    for s, idx in stream_idx.items():
+        idx = np.asarray(idx)
+        x = data[s][np.clip(idx, 0, None)].copy()
+        x[idx < 0] = 0
+        si.streams[s] = torch.from_numpy(x)[None]
+        si.stream_missing[s] = torch.from_numpy(idx < 0)[None]
+    return si
+
+
+def test_implements_staged_policy_protocol(tiny_clip_dir):
+    p = make_policy(tiny_clip_dir)
+    assert isinstance(p, StagedPolicy)
+    assert [s.name for s in p.stages] == ["slow", "mid", "fast"]
+
+
+@pytest.mark.parametrize("latency", [(0.0, 0.0, 0.0), (0.12, 0.03, 0.0)])
+def test_staged_with_caching_equals_monolithic(tiny_clip_dir, latency):
+    p = make_policy(tiny_clip_dir, latency=latency, ft_window=3).eval()
+    times, data = fake_episode(p.streams, seconds=0.8)
+    t_end = int(0.8 * NS_PER_S)
+    # staged: tick every stage at its rate on a virtual clock, cache outputs per tick
+    outputs: dict[str, list] = {s.name: [] for s in p.stages}
+    staged = []
+    with torch.no_grad():
+        for tp in IncrementalSchedule(p.stages).run_until(t_end, times):
+            si = inputs_from(data, tp.stream_idx)
+            for up, k in tp.upstream_tick.items():
+                si.upstream[up] = outputs[up][k] if k >= 0 else None
+                si.upstream_missing[up] = torch.tensor([k < 0])
+            out = p.stage_forward(tp.stage, si)
+            outputs[tp.stage].append(out)
+            if tp.stage == "fast":
+                staged.append(out)
+    # monolithic: the whole chain per control tick, no cache
+    sched = schedule_episode(p.stages, times, t_end)
+    fast, mid, slow = sched["fast"], sched["mid"], sched["slow"]
+    mono = []
+    with torch.no_grad():
+        for j in range(len(fast)):
+            m = int(fast.upstream_tick["mid"][j])
+            s = int(mid.upstream_tick["slow"][max(m, 0)])
+            fi = inputs_from(data, {k: tuple(v[j]) for k, v in fast.stream_idx.items()})
+            mi = inputs_from(data, {k: tuple(v[max(m, 0)]) for k, v in mid.stream_idx.items()})
+            si = inputs_from(data, {k: tuple(v[max(s, 0)]) for k, v in slow.stream_idx.items()})
+            fi.upstream_missing["mid"] = torch.tensor([m < 0])
+            mi.upstream_missing["slow"] = torch.tensor([s < 0])
+            mono.append(p.monolithic_action(si, mi, fi))
+    assert len(staged) == len(mono) == len(fast) > 50
+    assert any(fast.upstream_tick["mid"] < 0) == (latency[1] > 0)
+    for a, b in zip(staged, mono, strict=True):
+        assert a.shape == (1, 4)
+        assert torch.equal(a, b)
+
+
+def test_stream_names_come_from_stage_specs(tiny_clip_dir):
+    p = make_policy(tiny_clip_dir, first_person="first_person_rgb").eval()
+    assert p.wrist_stream == "first_person_rgb"
+    si = StageInputs(instruction=[INSTR])
+    si.streams["first_person_rgb"] = torch.zeros(1, 1, 24, 24, 3, dtype=torch.uint8)
+    out = p.stage_forward("mid", si)
+    assert out.shape == (1, 2, 32)
+
+
+def test_missing_inputs_use_learned_embeddings_not_zeros(tiny_clip_dir):
+    p = make_policy(tiny_clip_dir).eval()
+    z = torch.zeros(2, 1, 24, 24, 3, dtype=torch.uint8)
+    si = StageInputs(streams={"third_person_rgb": z},
+                     stream_missing={"third_person_rgb": torch.tensor([[True], [False]])},
+                     instruction=[INSTR, INSTR])
+    tok = p.stage_forward("slow", si)
+    assert torch.equal(tok[0], p.slow_missing[0])
+    assert not torch.equal(tok[1], p.slow_missing[0])
+    # a missing fast input changes the action vs a zero-valued present one
+    fi = StageInputs(streams={"force_torque": torch.zeros(1, 1, 6),
+                              "proprio": torch.zeros(1, 1, 4)},
+                     stream_missing={"force_torque": torch.tensor([[True]]),
+                                     "proprio": torch.tensor([[False]])},
+                     instruction=[INSTR])
+    with torch.no_grad():
+        p.vector_missing["force_torque"].fill_(3.0)
+        a_missing = p.stage_forward("fast", fi)
+        fi.stream_missing["force_torque"] = torch.tensor([[False]])
+        a_zero = p.stage_forward("fast", fi)
+    assert not torch.equal(a_missing, a_zero)
+
+
+def _random_batch(p: MResTPolicy, bs=2, bm=3, bf=6) -> TrainBatch:
+    g = torch.Generator().manual_seed(1)
+    img = lambda n: torch.randint(0, 256, (n, 1, 24, 24, 3), generator=g, dtype=torch.uint8)  # noqa: E731
+    slow = StageInputs(streams={"third_person_rgb": img(bs)}, instruction=[INSTR] * bs)
+    mid = StageInputs(streams={"wrist_rgb": img(bm)}, instruction=[INSTR] * bm,
+                      upstream_missing={"slow": torch.tensor([False, True, False])})
+    fast = StageInputs(streams={"force_torque": torch.randn(bf, 1, 6, generator=g),
+                                "proprio": torch.randn(bf, 1, 4, generator=g)},
+                       instruction=[INSTR] * bf,
+                       upstream_missing={"mid": torch.zeros(bf, dtype=torch.bool)})
+    action = torch.randn(bf, 4, generator=g)
+    action[:, 3] = (action[:, 3] > 0).float() * 2 - 1
+    return TrainBatch(slow=slow, mid=mid, fast=fast, mid_to_slow=torch.tensor([0, 0, 1]),
+                      fast_to_mid=torch.tensor([0, 0, 1, 1, 2, 2]), action=action)
+
+
+def test_frozen_vlm_is_bit_identical_after_training_steps(tiny_clip_dir):
+    p = make_policy(tiny_clip_dir)
+    batch = _random_batch(p)
+    p.normalizer.fit({"force_torque": np.random.randn(50, 6), "proprio": np.random.randn(50, 4),
+                      "action": batch.action.numpy()}, action="action")
+    assert p.normalizer.discrete_gripper == 3
+    before = {k: v.clone() for k, v in p.backbone.state_dict().items()}
+    head_before = p.head.mlp[0].weight.clone()
+    trainable = p.trainable_parameters()
+    assert not any(t is q for t in trainable for q in p.backbone.parameters())
+    assert all(not q.requires_grad for q in p.backbone.parameters())
+    opt = torch.optim.AdamW(trainable, lr=1e-2, weight_decay=0.01)
+    p.train()
+    assert not p.backbone.training and p.wrist.training
+    for _ in range(3):
+        loss, info = p(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert {"loss", "loss_mse", "loss_gripper"} <= set(info)
+    for k, v in p.backbone.state_dict().items():
+        assert torch.equal(v, before[k]), k
+    assert not torch.equal(head_before, p.head.mlp[0].weight)
+
+
+def test_finetune_switch_trains_the_backbone(tiny_clip_dir):
+    p = make_policy(tiny_clip_dir, finetune=True)
+    n_backbone = sum(1 for _ in p.backbone.parameters())
+    assert len(p.trainable_parameters()) >= n_backbone
+    p.train()
+    assert p.backbone.training
+    loss, _ = p(_random_batch(p))
+    loss.backward()
+    assert any(q.grad is not None and q.grad.abs().sum() > 0
+               for q in p.backbone.vision.parameters())
+
+
+def test_discrete_gripper_action_in_env_units(tiny_clip_dir):
+    p = make_policy(tiny_clip_dir).eval()
+    acts = np.concatenate([np.random.randn(40, 3), np.sign(np.random.randn(40, 1))], 1)
+    p.normalizer.fit({"force_torque": np.random.randn(40, 6), "proprio": np.random.randn(40, 4),
+                      "action": acts}, action="action")
+    raw = torch.tensor([[0.0, 1.0, -1.0, 2.5], [0.0, 0.0, 0.0, -0.1]])
+    a = p.to_action(raw)
+    assert a[0, 3] == 1.0 and a[1, 3] == -1.0
+    mean = torch.tensor(acts[:, :3].mean(0), dtype=torch.float32)
+    torch.testing.assert_close(a[1, :3], mean)
