@@ -104,8 +104,9 @@ class TrainConfig:
     """Max gradient norm."""
     steps_per_epoch: int | None = None
     """Steps per epoch; None = one pass over all control ticks."""
-    group_size: int = 4
-    """Control ticks per rate-aware group (sharing one mid tick); 1 = no grouping."""
+    rate_grouped: bool = True
+    """Batch whole groups of control ticks that share one mid tick (each wrist frame passes
+    the CNN once per group); False = independent random control ticks."""
     feature_cache: bool = True
     """Read frozen VLM features from the on-disk cache instead of recomputing them."""
     cache_dir: str | None = None

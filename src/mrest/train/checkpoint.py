@@ -1,0 +1,143 @@
+"""Self-describing checkpoints: safetensors weights + a JSON document; loading never unpickles.
+
+A checkpoint directory holds::
+
+    policy.json            format, config, stream and stage specs, normaliser stats, suite
+                           metadata, VLM identity (backend, build args, weights hash), progress
+    policy.safetensors     the policy's weights (the frozen VLM is identified, not copied)
+    resume.pt              (training only) optimiser / scheduler / RNG state: tensors and plain
+                           Python values only, read back with ``torch.load(weights_only=True)``
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+
+from mrest.configs import Config
+from mrest.models.policy import MResTPolicy
+from mrest.models.vlm import build_backbone
+from mrest.streams import StageSpec, StreamSpec
+
+FORMAT = "mrest-policy"
+FORMAT_VERSION = 1
+POLICY_JSON = "policy.json"
+POLICY_WEIGHTS = "policy.safetensors"
+RESUME_STATE = "resume.pt"
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is missing, malformed or does not match this machine's VLM weights."""
+
+
+def describe(policy: MResTPolicy, cfg: Config, vlm_build: dict[str, Any], suite: dict,
+             progress: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The JSON document of a checkpoint."""
+    return {
+        "format": FORMAT,
+        "format_version": FORMAT_VERSION,
+        "policy": "mrest",
+        "config": cfg.to_dict(),
+        "streams": [s.to_dict() for s in policy.streams.values()],
+        "stages": [s.to_dict() for s in policy.stages],
+        "action_stream": policy.action_stream,
+        "normalizer": policy.normalizer.to_json(),
+        "suite": suite,
+        "vlm": {**vlm_build, "identity": policy.backbone.identity()},
+        "progress": progress or {},
+    }
+
+
+def save_checkpoint(directory: str | os.PathLike, policy: MResTPolicy, cfg: Config,
+                    vlm_build: dict[str, Any], suite: dict,
+                    progress: dict[str, Any] | None = None,
+                    resume_state: dict[str, Any] | None = None) -> Path:
+    """Write a checkpoint atomically (a complete directory replaces the old one)."""
+    directory = Path(directory)
+    tmp = directory.with_name(directory.name + ".tmp")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    state = {k: v.detach().cpu().contiguous() for k, v in policy.checkpoint_state().items()}
+    save_file(state, str(tmp / POLICY_WEIGHTS))
+    doc = describe(policy, cfg, vlm_build, suite, progress)
+    (tmp / POLICY_JSON).write_text(json.dumps(doc, indent=1))
+    if resume_state is not None:
+        torch.save(resume_state, tmp / RESUME_STATE)
+    old = directory.with_name(directory.name + ".old")
+    if directory.exists():
+        if old.exists():
+            shutil.rmtree(old)
+        os.replace(directory, old)
+    os.replace(tmp, directory)
+    if old.exists():
+        shutil.rmtree(old)
+    return directory
+
+
+def find_checkpoint(path: str | os.PathLike) -> Path:
+    """A checkpoint directory from itself, its policy.json, or a run directory."""
+    p = Path(path)
+    for cand in (p, p.parent if p.name == POLICY_JSON else None, p / "checkpoint"):
+        if cand is not None and (cand / POLICY_JSON).is_file():
+            return cand
+    raise CheckpointError(f"no mrest checkpoint at {str(p)!r} (expected {POLICY_JSON} in it "
+                          f"or in its 'checkpoint' folder)")
+
+
+def read_document(path: str | os.PathLike) -> dict[str, Any]:
+    ckpt = find_checkpoint(path)
+    doc = json.loads((ckpt / POLICY_JSON).read_text())
+    if doc.get("format") != FORMAT:
+        raise CheckpointError(f"{ckpt / POLICY_JSON} is not an {FORMAT!r} document")
+    if doc.get("format_version") != FORMAT_VERSION:
+        raise CheckpointError(f"unsupported checkpoint version {doc.get('format_version')!r}")
+    return doc
+
+
+def load_policy(path: str | os.PathLike, map_location: str | torch.device = "cpu",
+                vlm_path: str | None = None) -> MResTPolicy:
+    """Rebuild a trained policy from its checkpoint (eval mode). Never unpickles.
+
+    The frozen VLM is rebuilt from its recorded backend and build arguments (``vlm_path``
+    overrides where its weights are) and must hash to the recorded identity.
+    """
+    ckpt = find_checkpoint(path)
+    doc = read_document(ckpt)
+    cfg = Config.from_dict(doc["config"])
+    streams = {d["name"]: StreamSpec.from_dict(d) for d in doc["streams"]}
+    stages = tuple(StageSpec.from_dict(d) for d in doc["stages"])
+    kwargs = dict(doc["vlm"].get("kwargs", {}))
+    if vlm_path is not None:
+        kwargs["path"] = vlm_path
+    backbone = build_backbone(doc["vlm"]["backend"], **kwargs)
+    finetuned = bool(cfg.vlm.finetune)
+    want = doc["vlm"]["identity"]["weights_sha256"]
+    if not finetuned and backbone.identity()["weights_sha256"] != want:
+        raise CheckpointError(
+            f"the {doc['vlm']['backend']!r} weights on this machine (hash "
+            f"{backbone.identity()['weights_sha256']}) differ from those the policy was trained "
+            f"with ({want}); point vlm_path at the original weights")
+    policy = MResTPolicy(cfg.policy, streams, stages, backbone, augment=cfg.augment,
+                         finetune_vlm=finetuned, action_stream=doc["action_stream"])
+    state = load_file(str(ckpt / POLICY_WEIGHTS))
+    missing, unexpected = policy.load_state_dict(state, strict=False)
+    missing = [k for k in missing if finetuned or not k.startswith("backbone.")]
+    if missing or unexpected:
+        raise CheckpointError(f"checkpoint weights do not fit the policy: missing {missing[:5]}, "
+                              f"unexpected {unexpected[:5]}")
+    policy.checkpoint_document = doc
+    return policy.to(map_location).eval()
+
+
+def load_resume_state(path: str | os.PathLike) -> dict[str, Any] | None:
+    f = find_checkpoint(path) / RESUME_STATE
+    if not f.is_file():
+        return None
+    return torch.load(f, map_location="cpu", weights_only=True)

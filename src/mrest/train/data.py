@@ -1,0 +1,189 @@
+"""Training batches from the multi-rate store: sampler picks -> rate-aware :class:`TrainBatch`.
+
+The sampler (``mrest.data.sampler``) resolves every control tick through the stage chain by the
+schedule rule; here its picks are deduplicated so each distinct slow tick and each distinct mid
+tick of a batch becomes one row, computed once. Vector streams are held in RAM (small); images
+are read through the store's chunk cache; third-person features may come from the cache.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+
+from mrest.data.sampler import MultiRateSampler, rate_grouped_batches
+from mrest.data.store import Dataset
+from mrest.models.policy import TrainBatch
+from mrest.policy_api import StageInputs
+from mrest.streams import StageSpec, StreamKind
+
+if TYPE_CHECKING:
+    from mrest.train.feature_cache import FeatureCache
+
+
+class TrainData:
+    """Control ticks of the selected episodes, batched naively or rate-aware."""
+
+    def __init__(self, ds: Dataset, stages: Sequence[StageSpec],
+                 split: str | Sequence[str] | None = "train",
+                 episodes: Sequence[int] | None = None):
+        self.ds = ds
+        self.stages = tuple(stages)
+        self.sampler = MultiRateSampler(ds, self.stages, split=split, load=False)
+        self.action_stream = self.sampler.action_stream
+        if self.action_stream is None:
+            raise ValueError("the dataset has no action stream to clone")
+        keep_eps = set(self.sampler.episodes if episodes is None else episodes)
+        self.episodes = [e for e in self.sampler.episodes if e in keep_eps]
+        if not self.episodes:
+            raise ValueError(f"no episodes to train on (split {split!r})")
+        self.vector_streams = sorted({s for st in self.stages for s in st.streams
+                                      if ds.streams[s].kind != StreamKind.RGB}
+                                     | {self.action_stream})
+        # small vector streams live in RAM: (N, *shape) per (episode, stream)
+        self._vectors = {(e, s): np.asarray(ds.read(e, s)) for e in self.episodes
+                         for s in self.vector_streams}
+        self.groups = self._labelled_groups()
+
+    # ---------------------------------------------------------------- indexing
+    def _labelled_groups(self) -> list[np.ndarray]:
+        """Groups of item indices sharing a mid tick, without ticks that have no action yet."""
+        out = []
+        keep = set(self.episodes)
+        for g in self.sampler.groups():
+            ep, _ = self.sampler.locate(int(g[0]))
+            if ep not in keep:
+                continue
+            ok = [int(i) for i in g if self._has_action(int(i))]
+            if ok:
+                out.append(np.asarray(ok, dtype=np.int64))
+        return out
+
+    def _has_action(self, index: int) -> bool:
+        slot, k = self.sampler._locate_slot(index)
+        return bool(self.sampler._action_idx[slot][k] >= 0)
+
+    @property
+    def num_items(self) -> int:
+        return int(sum(len(g) for g in self.groups))
+
+    def epoch_batches(self, epoch: int, batch_size: int, grouped: bool, seed: int,
+                      steps: int | None = None) -> list[list[int]]:
+        """Index batches of one epoch (deterministic in ``seed`` and ``epoch``)."""
+        out: list[list[int]] = []
+        rep = 0
+        while True:
+            s = seed * 1_000_003 + epoch * 1_009 + rep
+            if grouped:
+                b = rate_grouped_batches(self.groups, batch_size, shuffle=True, seed=s)
+            else:
+                items = np.concatenate(self.groups)
+                np.random.default_rng(s).shuffle(items)
+                b = [items[i:i + batch_size].tolist() for i in range(0, len(items), batch_size)]
+            out.extend(b)
+            rep += 1
+            if steps is None:
+                return out
+            if len(out) >= steps:
+                return out[:steps]
+
+    # ---------------------------------------------------------------- statistics
+    def vector_samples(self) -> dict[str, np.ndarray]:
+        """stream -> all samples of the training episodes, (N, d) float64 (normaliser fit)."""
+        return {s: np.concatenate([self._vectors[(e, s)].reshape(
+            self._vectors[(e, s)].shape[0], -1) for e in self.episodes]).astype(np.float64)
+            for s in self.vector_streams}
+
+    def third_person_frames(self, stream: str) -> dict[int, np.ndarray]:
+        """episode -> sorted distinct frame indices of ``stream`` the slow stage ever reads."""
+        slow = self.stages[0].name
+        out = {}
+        for e in self.episodes:
+            idx = self.sampler.resolved(e)[slow].stream_idx[stream]
+            out[e] = np.unique(idx[idx >= 0])
+        return out
+
+    # ---------------------------------------------------------------- batches
+    def make_batch(self, indices: Sequence[int], tp_stream: str,
+                   cache: FeatureCache | None = None,
+                   offset_choice: torch.Tensor | None = None) -> TrainBatch:
+        """Rate-aware batch for the given items.
+
+        With ``cache``, third-person images are not read: features of a random fixed crop
+        offset (``offset_choice`` per slow row, else drawn from torch's RNG) are looked up.
+        """
+        items = self.sampler.__getitems__(list(indices))
+        slow, mid, fast = (s.name for s in self.stages)
+        mid_rows, mid_of = _dedupe(items, mid)
+        slow_rows, slow_of = _dedupe([items[i] for i in mid_rows], slow)
+
+        fast_in = self._stage_inputs(items, fast)
+        mid_in = self._stage_inputs([items[i] for i in mid_rows], mid)
+        slow_items = [items[mid_rows[j]] for j in slow_rows]
+        features = None
+        if cache is None:
+            slow_in = self._stage_inputs(slow_items, slow)
+        else:
+            slow_in = self._stage_inputs(slow_items, slow, skip=(tp_stream,))
+            frames = [(it["episode"], int(it["stages"][slow]["stream_idx"][tp_stream][-1]))
+                      for it in slow_items]
+            if offset_choice is None:
+                offset_choice = torch.randint(0, cache.num_offsets, (len(frames),))
+            features = cache.lookup(frames, offset_choice)
+            slow_in.stream_missing[tp_stream] = torch.tensor([[f < 0] for _, f in frames])
+        action = torch.from_numpy(np.stack([
+            self._vectors[(it["episode"], self.action_stream)][it["action_idx"]]
+            for it in items]).astype(np.float32))
+        return TrainBatch(slow=slow_in, mid=mid_in, fast=fast_in,
+                          mid_to_slow=torch.as_tensor(slow_of, dtype=torch.long),
+                          fast_to_mid=torch.as_tensor(mid_of, dtype=torch.long),
+                          action=action, slow_features=features)
+
+    def _stage_inputs(self, items: list[dict[str, Any]], stage: str,
+                      skip: tuple[str, ...] = ()) -> StageInputs:
+        si = StageInputs(instruction=[it["instruction"] for it in items])
+        d0 = items[0]["stages"][stage]
+        for s in d0["stream_idx"]:
+            idx = np.stack([it["stages"][stage]["stream_idx"][s] for it in items])  # (B, W)
+            si.stream_missing[s] = torch.from_numpy(idx < 0)
+            if s in skip:
+                continue
+            si.streams[s] = torch.from_numpy(self._read(items, s, idx))
+        for u in d0["upstream_tick"]:
+            si.upstream_missing[u] = torch.tensor(
+                [it["stages"][stage]["upstream_missing"][u] for it in items])
+        return si
+
+    def _read(self, items: list[dict[str, Any]], stream: str, idx: np.ndarray) -> np.ndarray:
+        """(B, W) sample indices (-1 = missing -> zeros) -> (B, W, *shape)."""
+        spec = self.ds.streams[stream]
+        out = np.zeros((*idx.shape, *spec.shape), dtype=spec.dtype)
+        eps = np.array([it["episode"] for it in items])
+        for e in np.unique(eps):
+            rows = np.flatnonzero(eps == e)
+            sub = idx[rows]
+            if (e, stream) in self._vectors:
+                data = self._vectors[(int(e), stream)]
+                vals = data[np.clip(sub, 0, None)]
+                vals[sub < 0] = 0
+                out[rows] = vals
+            else:
+                out[rows] = self.ds.read(int(e), stream, sub)
+        return out
+
+
+def _dedupe(items: list[dict[str, Any]], stage: str) -> tuple[list[int], list[int]]:
+    """Distinct (episode, tick of ``stage``) among items -> (first item of each, row of each)."""
+    first: dict[tuple[int, int], int] = {}
+    rows: list[int] = []
+    order: list[int] = []
+    for i, it in enumerate(items):
+        key = (it["episode"], it["stages"][stage]["tick"])
+        if key not in first:
+            first[key] = len(order)
+            order.append(i)
+        rows.append(first[key])
+    return order, rows

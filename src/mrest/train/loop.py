@@ -1,0 +1,220 @@
+"""Behaviour cloning of the MResT policy on a multi-rate dataset.
+
+``train(cfg, data, out)``: builds the policy for the dataset's streams and suite stages, fits the
+normaliser, opens (or builds) the frozen-feature cache, then runs AdamW with warm-up + cosine
+over rate-aware batches, writing TensorBoard scalars and, every ``ckpt_every_epochs``, a
+checkpoint with the state to resume exactly where it stopped.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mrest.configs import Config
+from mrest.data.store import Dataset
+from mrest.models.factory import build_policy, build_vlm, suite_stages
+from mrest.models.policy import MResTPolicy
+from mrest.train.checkpoint import find_checkpoint, load_resume_state, save_checkpoint
+from mrest.train.data import TrainData
+from mrest.train.feature_cache import FeatureCache
+from mrest.train.optim import make_optimizer, make_scheduler
+
+
+@dataclass
+class TrainResult:
+    """What a training run produced."""
+
+    out: Path
+    checkpoint: Path
+    epochs_done: int
+    steps: int
+    last_loss: float
+    samples_per_s: float
+    history: list[dict[str, float]] = field(default_factory=list)
+
+
+def _log(msg: str, quiet: bool) -> None:
+    if not quiet:
+        print(f"[mrest train] {msg}", flush=True)
+
+
+def setup(cfg: Config, data: str | Path, quiet: bool = True
+          ) -> tuple[Dataset, MResTPolicy, dict[str, Any], TrainData]:
+    """Dataset, fresh policy (normaliser fitted), VLM build record and training data."""
+    torch.manual_seed(cfg.train.seed)
+    ds = Dataset.open(data, validate=False)
+    stages = suite_stages(ds.suite, ds.streams)
+    backbone, vlm_build = build_vlm(cfg.vlm)
+    n_vlm = sum(p.numel() for p in backbone.parameters())
+    mode = "finetuned" if cfg.vlm.finetune else "frozen"
+    _log(f"VLM backend {vlm_build['backend']!r} ({n_vlm:,} params, {mode})", quiet)
+    policy = build_policy(cfg, ds.streams, stages, backbone=backbone)
+    tdata = TrainData(ds, policy.stages, split="train")
+    policy.normalizer.fit(tdata.vector_samples(), action=tdata.action_stream)
+    return ds, policy, vlm_build, tdata
+
+
+def open_cache(cfg: Config, out: Path, ds: Dataset, policy: MResTPolicy, tdata: TrainData,
+               quiet: bool = True) -> FeatureCache | None:
+    if not cfg.train.feature_cache or cfg.vlm.finetune:
+        return None
+    cache_dir = Path(cfg.train.cache_dir) if cfg.train.cache_dir else out / "feature_cache"
+    frames = tdata.third_person_frames(policy.tp_stream)
+    t0 = time.perf_counter()
+    cache = FeatureCache.open(cache_dir, ds, policy, frames)
+    n = sum(len(f) for f in frames.values())
+    _log(f"feature cache {cache.directory}: {n} frames x {cache.num_offsets} offsets, "
+         f"{len(cache.built)} episodes computed in {time.perf_counter() - t0:.1f}s", quiet)
+    return cache
+
+
+def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = True,
+          stop_after_epoch: int | None = None, quiet: bool = False,
+          progress: bool = True) -> TrainResult:
+    """Train (or resume) a run in ``out``; returns where the checkpoint is.
+
+    ``stop_after_epoch`` ends the process early after that many epochs (as an interruption
+    would), leaving a checkpoint that ``resume`` continues from as if nothing happened.
+    """
+    t = cfg.train
+    if t.num_threads:
+        torch.set_num_threads(t.num_threads)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    ds, policy, vlm_build, tdata = setup(cfg, data, quiet)
+    policy.to(t.device)
+    cache = open_cache(cfg, out, ds, policy, tdata, quiet)
+
+    steps_per_epoch = t.steps_per_epoch or len(
+        tdata.epoch_batches(0, t.batch_size, t.rate_grouped, t.seed))
+    total_steps = steps_per_epoch * t.epochs
+    opt = make_optimizer(policy.trainable_parameters(), t.lr, t.weight_decay)
+    sched = make_scheduler(opt, round(t.warmup_epochs * steps_per_epoch), total_steps)
+    ckpt_dir = out / "checkpoint"
+    start_epoch, step = 0, 0
+    history: list[dict[str, float]] = []
+    state = load_resume_state(ckpt_dir) if resume and _has_ckpt(ckpt_dir) else None
+    if state is not None:
+        start_epoch, step, history = _restore(state, ckpt_dir, policy, opt, sched)
+        _log(f"resumed from {ckpt_dir} at epoch {start_epoch} (step {step})", quiet)
+    (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
+    _log(f"{len(tdata.episodes)} episodes, {tdata.num_items} control ticks, "
+         f"{steps_per_epoch} steps/epoch x {t.epochs} epochs, batch {t.batch_size}, "
+         f"{sum(p.numel() for p in policy.trainable_parameters()):,} trainable params", quiet)
+
+    writer = _tensorboard(out / "tb")
+    bar = _progress_bar(total_steps, step, progress and not quiet)
+    last_loss, rate = float("nan"), 0.0
+    epoch = start_epoch
+    try:
+        for epoch in range(start_epoch, t.epochs):
+            policy.train()
+            batches = tdata.epoch_batches(epoch, t.batch_size, t.rate_grouped, t.seed,
+                                          steps_per_epoch)
+            ep_losses, t0, n_samples = [], time.perf_counter(), 0
+            for idx in batches:
+                batch = tdata.make_batch(idx, policy.tp_stream, cache)
+                loss, info = policy(batch)
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                gnorm = torch.nn.utils.clip_grad_norm_(policy.trainable_parameters(),
+                                                       t.grad_clip)
+                opt.step()
+                sched.step()
+                step += 1
+                n_samples += len(idx)
+                last_loss = info["loss"]
+                ep_losses.append(last_loss)
+                rate = n_samples / max(1e-9, time.perf_counter() - t0)
+                if writer is not None and step % t.log_every_steps == 0:
+                    for k, v in info.items():
+                        writer.add_scalar(f"train/{k}", v, step)
+                    writer.add_scalar("train/lr", sched.get_last_lr()[0], step)
+                    writer.add_scalar("train/grad_norm", float(gnorm), step)
+                    writer.add_scalar("train/samples_per_s", rate, step)
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(epoch=epoch + 1, loss=f"{last_loss:.4f}",
+                                    samples_s=f"{rate:.0f}")
+            history.append({"epoch": epoch + 1, "loss": float(np.mean(ep_losses)),
+                            "samples_per_s": rate})
+            if writer is not None:
+                writer.add_scalar("epoch/loss", history[-1]["loss"], epoch + 1)
+            done = epoch + 1
+            if done % t.ckpt_every_epochs == 0 or done == t.epochs or done == stop_after_epoch:
+                _save(ckpt_dir, policy, cfg, vlm_build, ds, done, step, history, opt, sched)
+            if stop_after_epoch is not None and done >= stop_after_epoch:
+                break
+    finally:
+        if bar is not None:
+            bar.close()
+        if writer is not None:
+            writer.close()
+    if not _has_ckpt(ckpt_dir):  # zero epochs to run: still leave a loadable policy
+        _save(ckpt_dir, policy, cfg, vlm_build, ds, start_epoch, step, history, opt, sched)
+    epochs_done = history[-1]["epoch"] if history else start_epoch
+    _log(f"checkpoint {ckpt_dir} (epoch {epochs_done}, loss {last_loss:.4f})", quiet)
+    return TrainResult(out=out, checkpoint=ckpt_dir, epochs_done=int(epochs_done), steps=step,
+                       last_loss=last_loss, samples_per_s=rate, history=history)
+
+
+# ------------------------------------------------------------------------------ helpers
+
+def _has_ckpt(d: Path) -> bool:
+    try:
+        find_checkpoint(d)
+        return True
+    except ValueError:
+        return False
+
+
+def _save(ckpt_dir: Path, policy: MResTPolicy, cfg: Config, vlm_build: dict[str, Any],
+          ds: Dataset, epoch: int, step: int, history: list[dict[str, float]],
+          opt: torch.optim.Optimizer, sched: torch.optim.lr_scheduler.LRScheduler) -> None:
+    resume_state = {
+        "epoch": epoch, "step": step,
+        "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+        "torch_rng": torch.get_rng_state(),
+        "history": [dict(h) for h in history],
+    }
+    progress = {"epoch": epoch, "step": step, "history": history,
+                "dataset": str(Path(ds.path).resolve())}
+    save_checkpoint(ckpt_dir, policy, cfg, vlm_build, ds.suite, progress, resume_state)
+
+
+def _restore(state: dict[str, Any], ckpt_dir: Path, policy: MResTPolicy,
+             opt: torch.optim.Optimizer, sched: torch.optim.lr_scheduler.LRScheduler
+             ) -> tuple[int, int, list[dict[str, float]]]:
+    from safetensors.torch import load_file
+
+    from mrest.train.checkpoint import POLICY_WEIGHTS
+
+    weights = load_file(str(find_checkpoint(ckpt_dir) / POLICY_WEIGHTS))
+    policy.load_state_dict(weights, strict=False)
+    opt.load_state_dict(state["optimizer"])
+    sched.load_state_dict(state["scheduler"])
+    torch.set_rng_state(state["torch_rng"])
+    return int(state["epoch"]), int(state["step"]), list(state.get("history", []))
+
+
+def _tensorboard(logdir: Path) -> Any:
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:  # tensorboard is a dependency; stay usable without it
+        return None
+    return SummaryWriter(str(logdir))
+
+
+def _progress_bar(total: int, initial: int, enabled: bool) -> Any:
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, initial=initial, unit="step", dynamic_ncols=True)
