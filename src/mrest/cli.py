@@ -13,6 +13,7 @@ import importlib
 import sys
 
 COMMANDS: dict[str, str] = {
+    "train": "mrest.train.cli",
     "quickstart": "mrest.quickstart",
     "data": "mrest.data.commands",
 }

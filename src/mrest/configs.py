@@ -123,8 +123,6 @@ class TrainConfig:
     """Write a checkpoint (and resume state) every this many epochs."""
     log_every_steps: int = 20
     """TensorBoard scalar interval."""
-    val_fraction: float = 0.0
-    """Fraction of train episodes held out for a validation loss (0 = none)."""
 
 
 @dataclass

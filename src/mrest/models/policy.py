@@ -149,6 +149,8 @@ class MResTPolicy(nn.Module):
         self.head = ActionHead(3 * w, self.action_dim, cfg.head_hidden, cfg.head_layers)
         self.normalizer = Normalizer({**dims, action_stream: self.action_dim})
         self._text_cache: dict[str, torch.Tensor] = {}
+        self.gripper_loss_weight = 1.0
+        """Weight of the discrete-gripper BCE term in :meth:`bc_loss`."""
 
     # ------------------------------------------------------------------ plumbing
     def _single_rgb(self, stage: StageSpec) -> str:
@@ -328,7 +330,7 @@ class MResTPolicy(nn.Module):
             hi = self.normalizer.gripper_values[1]
             g_target = (action[:, gi] >= hi - 1e-6).float()
             g_loss = F.binary_cross_entropy_with_logits(raw[:, gi], g_target)
-            loss = loss + g_loss
+            loss = loss + self.gripper_loss_weight * g_loss
             info["loss_gripper"] = float(g_loss.detach())
             info["gripper_acc"] = float(((raw[:, gi] > 0).float() == g_target).float().mean())
         if cont.any():

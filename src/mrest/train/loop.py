@@ -89,6 +89,7 @@ def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = True,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ds, policy, vlm_build, tdata = setup(cfg, data, quiet)
+    policy.gripper_loss_weight = t.gripper_loss_weight
     policy.to(t.device)
     cache = open_cache(cfg, out, ds, policy, tdata, quiet)
 

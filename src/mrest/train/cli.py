@@ -1,0 +1,63 @@
+"""``mrest train --data D --preset {paper,cpu} --out RUN [--set key=value ...]``."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    from mrest.configs import PRESETS
+
+    p = sub.add_parser(
+        "train", help="behaviour-clone an MResT policy on a recorded dataset",
+        description="Train the MResT policy. Overrides are typed by the config dataclasses, "
+                    "e.g. --set train.epochs=3 --set policy.wrist_widths=16,32,64 "
+                    "--set vlm.backend=hf-clip. Re-running with the same --out resumes from "
+                    "the last checkpoint.")
+    p.add_argument("--data", required=True, help="dataset directory (mrest multi-rate store)")
+    p.add_argument("--preset", choices=PRESETS, default="cpu", help="config preset")
+    p.add_argument("--out", required=True, help="run directory (checkpoint, logs, cache)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="config override (repeatable)")
+    p.add_argument("--vlm-path", default=None, help="local VLM weights directory (vlm.path)")
+    p.add_argument("--no-resume", action="store_true",
+                   help="start from scratch even if --out has a checkpoint")
+    p.add_argument("--print-config", action="store_true",
+                   help="print the resolved config as JSON and exit")
+    p.add_argument("--quiet", action="store_true", help="no progress bar or log lines")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from mrest.cli import UserError
+    from mrest.configs import apply_overrides, preset
+
+    overrides = list(args.overrides)
+    if args.vlm_path:
+        overrides.append(f"vlm.path={args.vlm_path}")
+    try:
+        cfg = apply_overrides(preset(args.preset), overrides)
+    except ValueError as e:
+        raise UserError(str(e)) from None
+    if args.print_config:
+        print(json.dumps(cfg.to_dict(), indent=1))
+        return 0
+    if not Path(args.data).is_dir():
+        raise UserError(f"--data {args.data!r} is not a directory")
+
+    from mrest.data.errors import DatasetError
+    from mrest.models.vlm.hf_clip import VLMWeightsNotFound
+    from mrest.train.loop import train
+
+    try:
+        res = train(cfg, args.data, args.out, resume=not args.no_resume, quiet=args.quiet)
+    except (DatasetError, VLMWeightsNotFound) as e:
+        raise UserError(str(e)) from None
+    if not args.quiet:
+        print(json.dumps({"checkpoint": str(res.checkpoint), "epochs": res.epochs_done,
+                          "steps": res.steps, "loss": res.last_loss,
+                          "samples_per_s": round(res.samples_per_s, 1)}))
+    return 0
