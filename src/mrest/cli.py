@@ -16,6 +16,8 @@ COMMANDS: dict[str, str] = {
     "train": "mrest.train.cli",
     "quickstart": "mrest.quickstart",
     "data": "mrest.data.commands",
+    "eval": "mrest.eval.commands",
+    "report": "mrest.eval.report_command",
 }
 
 

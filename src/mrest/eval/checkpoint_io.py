@@ -1,0 +1,72 @@
+"""Checkpoints as evaluation sees them: locate, identify, load (via ``mrest.train.checkpoint``).
+
+A checkpoint directory holds ``policy.json`` (config, stream and stage specs, normaliser stats,
+suite metadata) and ``policy.safetensors``; loading never unpickles.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from mrest.cli import UserError
+from mrest.eval.policy_source import PolicyIdentity, canonical_hash, sha256_file
+from mrest.policy_api import StagedPolicy
+from mrest.streams import StreamSpec
+
+
+def read_checkpoint(path: Path) -> tuple[Path, dict[str, Any]]:
+    """(checkpoint directory, its JSON document); UserError if missing or malformed."""
+    from mrest.train.checkpoint import CheckpointError, find_checkpoint, read_document
+
+    if not path.exists():
+        raise UserError(f"checkpoint {str(path)!r} does not exist")
+    try:
+        directory = find_checkpoint(path)
+        return directory, read_document(directory)
+    except CheckpointError as e:
+        raise UserError(str(e)) from e
+    except ValueError as e:  # JSON decode errors
+        raise UserError(f"checkpoint {str(path)!r} has an unreadable policy.json: {e}") from e
+
+
+def document_streams(doc: dict[str, Any], where: str) -> dict[str, StreamSpec]:
+    """Stream specs recorded in a checkpoint document."""
+    try:
+        specs = [StreamSpec.from_dict(d) for d in doc["streams"]]
+    except (KeyError, TypeError, ValueError) as e:
+        raise UserError(f"checkpoint {where}: bad stream specs ({e})") from e
+    return {s.name: s for s in specs}
+
+
+def document_suite(doc: dict[str, Any]) -> str | None:
+    suite = doc.get("suite")
+    if isinstance(suite, dict):
+        suite = suite.get("suite")
+    return None if suite is None else str(suite)
+
+
+def checkpoint_identity(path: Path) -> PolicyIdentity:
+    from mrest.train.checkpoint import POLICY_WEIGHTS
+
+    directory, doc = read_checkpoint(path)
+    weights = directory / POLICY_WEIGHTS
+    if not weights.is_file():
+        raise UserError(f"checkpoint {str(directory)!r}: weights file {POLICY_WEIGHTS} is missing")
+    seed = doc.get("config", {}).get("train", {}).get("seed")
+    return PolicyIdentity(
+        path=str(path), weights_sha256=sha256_file(weights),
+        config_sha256=canonical_hash(doc.get("config", {})),
+        method=str(doc.get("method") or doc.get("policy") or "mrest"),
+        train_seed=None if seed is None else int(seed), suite=document_suite(doc),
+        streams=document_streams(doc, repr(str(path))))
+
+
+def load_checkpoint_policy(path: Path) -> StagedPolicy:
+    from mrest.train.checkpoint import CheckpointError, load_policy
+
+    directory, _doc = read_checkpoint(path)
+    try:
+        return load_policy(directory)
+    except CheckpointError as e:
+        raise UserError(str(e)) from e

@@ -1,0 +1,58 @@
+"""``mrest eval``: roll out a checkpoint on a suite split and write ``eval.json`` + ``eval.md``."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def _int_list(text: str) -> list[int]:
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"expected comma-separated episode numbers, got "
+                                         f"{text!r}") from e
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("eval", help="evaluate a checkpoint on a suite split (success per task)",
+                       description="Roll out a policy on every task of a suite split, each "
+                       "stage at its own rate on the virtual clock of the shared schedule.")
+    p.add_argument("--checkpoint", required=True,
+                   help="checkpoint directory (policy.json + policy.safetensors) or run dir")
+    p.add_argument("--suite", required=True, help="suite name, e.g. coarse")
+    p.add_argument("--split", default="train",
+                   help="train, heldout-visual or heldout-geometry (default train)")
+    p.add_argument("--episodes-per-task", type=int, default=20, help="rollouts per task")
+    p.add_argument("--workers", type=int, default=1,
+                   help="parallel rollout processes (same numbers as one worker)")
+    p.add_argument("--out", required=True, help="output directory for eval.json and eval.md")
+    p.add_argument("--seed", type=int, default=0, help="evaluation seed (episode seeds)")
+    p.add_argument("--latency-ms", nargs="+", default=[], metavar="STAGE=MS",
+                   help="latency-aware setting: per-stage output latency, e.g. slow=120 mid=8")
+    p.add_argument("--latency-profile", default=None, metavar="METRICS_JSON",
+                   help="take per-stage p50 latency from a runtime metrics JSON (mrest run)")
+    p.add_argument("--video-episodes", type=_int_list, default=[], metavar="I,J",
+                   help="positions in the episode list (task-major) to render as MP4")
+    p.add_argument("--tasks", nargs="+", default=None, help="evaluate only these tasks")
+    p.add_argument("--max-steps", type=int, default=None,
+                   help="cap control steps per episode (quick checks)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from mrest.eval.evaluate import evaluate
+    from mrest.eval.latency import resolve_latency
+
+    latency = resolve_latency(args.latency_ms, args.latency_profile)
+    result = evaluate(args.checkpoint, args.suite, args.split, args.episodes_per_task,
+                      args.workers, args.seed, args.out, progress=not args.no_progress,
+                      latency=latency, video_episodes=args.video_episodes, tasks=args.tasks,
+                      max_steps=args.max_steps)
+    for task, t in result.per_task.items():
+        print(f"  {task:<32} {100 * t['success']:5.1f}%  ({t['successes']}/{t['episodes']})")
+    print(f"mean success {100 * result.success_mean:.1f}% on {args.suite}/{args.split}; "
+          f"wrote {result.json_path} and {result.md_path}")
+    for v in result.videos:
+        print(f"video {v}")
+    return 0

@@ -1,0 +1,233 @@
+"""Evaluate a policy on a suite split: success per task and mean, as ``eval.json`` + ``eval.md``.
+
+    result = evaluate("runs/a/checkpoint", suite="coarse", split="train",
+                      episodes_per_task=20, workers=2, seed=0, out_dir="runs/a/eval")
+    result.success_mean, result.per_task, result.json_path
+
+Episode seeds depend only on (seed, task, episode index), each worker loads the policy itself
+and runs with one torch thread, so any number of workers gives the same numbers as one.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import time
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mrest.cli import UserError
+from mrest.eval.latency import LatencySetting, check_stages
+from mrest.eval.policy_source import (
+    PolicyIdentity,
+    PolicySource,
+    canonical_hash,
+    identify,
+    load_policy,
+)
+from mrest.eval.rollout import EpisodeResult
+from mrest.eval.seeds import EpisodeJob, plan_episodes
+from mrest.eval.suite_io import check_streams, make_env, suite_tasks
+from mrest.eval.workers import WorkerSpec, close_worker, init_worker, run_job, torch_threads
+from mrest.policy_api import StagedPolicy
+
+SCHEMA = "mrest.eval/1"
+
+
+@dataclass
+class EvalResult:
+    """Results of one evaluation (the content of ``eval.json``)."""
+
+    suite: str
+    split: str
+    seed: int
+    episodes_per_task: int
+    episodes: list[EpisodeResult]
+    checkpoint: PolicyIdentity
+    latency: LatencySetting
+    config: dict[str, Any] = field(default_factory=dict)
+    """The evaluation settings that decide the numbers (hashed into ``config_sha256``)."""
+    wall_s: float = 0.0
+    workers: int = 1
+    json_path: Path | None = None
+    md_path: Path | None = None
+    videos: list[Path] = field(default_factory=list)
+    tags: dict[str, Any] = field(default_factory=dict)
+    """Free-form labels (e.g. ``protocol_epoch``), not part of the config identity."""
+    timelines: list[dict[str, Any]] = field(default_factory=list)
+    """Stage timelines (``Timeline.to_dict``) of the first episode, written to timeline.json."""
+
+    @property
+    def per_task(self) -> dict[str, dict[str, Any]]:
+        out: dict[str, dict[str, Any]] = {}
+        for ep in self.episodes:
+            t = out.setdefault(ep.task, {"successes": 0, "episodes": 0,
+                                         "instruction_example": ep.instruction})
+            t["successes"] += int(ep.success)
+            t["episodes"] += 1
+        for t in out.values():
+            t["success"] = t["successes"] / t["episodes"]
+        return out
+
+    @property
+    def success_mean(self) -> float:
+        """Mean over tasks of the per-task success rate."""
+        rates = [t["success"] for t in self.per_task.values()]
+        return sum(rates) / len(rates) if rates else float("nan")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "schema": SCHEMA,
+            "suite": self.suite,
+            "split": self.split,
+            "seed": self.seed,
+            "episodes_per_task": self.episodes_per_task,
+            "success_mean": self.success_mean,
+            "per_task": self.per_task,
+            "episodes": [e.to_dict() for e in self.episodes],
+            "checkpoint": self.checkpoint.to_dict(),
+            "config": self.config,
+            "config_sha256": canonical_hash(self.config),
+            "latency": self.latency.to_dict(),
+            "timing": {"wall_s": self.wall_s, "workers": self.workers},
+            "videos": [str(p) for p in self.videos],
+            "tags": self.tags,
+        }
+
+
+def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
+             episodes_per_task: int = 20, workers: int = 1, seed: int = 0,
+             out_dir: str | Path | None = None, progress: bool = True,
+             latency: LatencySetting | None = None, video_episodes: Sequence[int] = (),
+             tasks: Sequence[str] | None = None, max_steps: int | None = None,
+             env_kwargs: dict[str, Any] | None = None, tags: dict[str, Any] | None = None
+             ) -> EvalResult:
+    """Roll out ``episodes_per_task`` episodes of every task of ``suite`` on ``split``.
+
+    ``checkpoint`` is a checkpoint path, a picklable policy factory, or a live policy (one
+    worker). ``video_episodes`` are positions in the episode list (task-major). ``tasks``
+    restricts the task list; ``max_steps`` caps episode length (quick checks). ``tags`` are
+    stored as they are (the training protocol tags its evaluations with the epoch).
+    """
+    latency = latency or LatencySetting()
+    if episodes_per_task < 1:
+        raise UserError(f"--episodes-per-task must be >= 1, got {episodes_per_task}")
+    if workers < 1:
+        raise UserError(f"--workers must be >= 1, got {workers}")
+    all_tasks = suite_tasks(suite, split)
+    task_list = _select_tasks(all_tasks, tasks, suite)
+    live = isinstance(checkpoint, StagedPolicy)
+    if live and workers > 1:
+        raise UserError("a live policy object can only be evaluated with workers=1; pass a "
+                        "checkpoint path or a picklable factory for parallel workers")
+    policy = load_policy(checkpoint)
+    ident = identify(checkpoint, policy)
+    _check_compatible(ident, policy, suite, task_list[0], split, env_kwargs, latency)
+    jobs = plan_episodes(task_list, episodes_per_task, seed)
+    out = Path(out_dir) if out_dir is not None else None
+    bad_video = [i for i in video_episodes if not 0 <= i < len(jobs)]
+    if bad_video:
+        raise UserError(f"--video-episodes {bad_video}: only {len(jobs)} episodes "
+                        f"(0..{len(jobs) - 1})")
+    spec = WorkerSpec(suite, split, latency.seconds(), frozenset(video_episodes),
+                      None if out is None or not video_episodes else str(out / "videos"),
+                      max_steps, dict(env_kwargs or {}))
+    config = {"suite": suite, "split": split, "tasks": task_list, "seed": seed,
+              "episodes_per_task": episodes_per_task, "max_steps": max_steps,
+              "env_kwargs": spec.env_kwargs, "latency": latency.to_dict()}
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        if spec.video_dir:
+            Path(spec.video_dir).mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    outputs = _run(checkpoint, policy if live else None, spec, jobs, workers, progress)
+    result = EvalResult(suite, split, seed, episodes_per_task, [r for r, _ in outputs], ident,
+                        latency, config, time.perf_counter() - t0, workers,
+                        timelines=[tl for _, tl in outputs if tl is not None],
+                        tags=dict(tags or {}))
+    if spec.video_dir:
+        from mrest.eval.workers import video_path
+
+        result.videos = [video_path(Path(spec.video_dir), jobs[i]) for i in video_episodes]
+    if out is not None:
+        write_results(result, out)
+    return result
+
+
+def _select_tasks(all_tasks: list[str], tasks: Sequence[str] | None, suite: str) -> list[str]:
+    if not tasks:
+        return all_tasks
+    unknown = [t for t in tasks if t not in all_tasks]
+    if unknown:
+        raise UserError(f"unknown tasks {unknown} for suite {suite!r}; it has {all_tasks}")
+    return list(tasks)
+
+
+def _check_compatible(ident: PolicyIdentity, policy: Any, suite: str, task: str, split: str,
+                      env_kwargs: dict[str, Any] | None, latency: LatencySetting) -> None:
+    if ident.suite is not None and ident.suite != suite:
+        raise UserError(f"checkpoint {ident.path or ident.method!r} was trained on suite "
+                        f"{ident.suite!r}, not {suite!r}")
+    env = make_env(suite, task, split, env_kwargs)
+    try:
+        env_streams = dict(env.unwrapped.stream_specs)
+    finally:
+        env.close()
+    stages = tuple(policy.stages)
+    check_streams(ident.streams or dict(policy.streams), stages, env_streams,
+                  f"checkpoint {ident.path or ident.method!r}")
+    check_stages(latency, [s.name for s in stages])
+
+
+def _progress(it: Iterable[Any], total: int, enabled: bool, desc: str) -> Iterable[Any]:
+    if not enabled:
+        return it
+    from tqdm import tqdm
+
+    return tqdm(it, total=total, desc=desc, unit="ep", dynamic_ncols=True)
+
+
+def _run(source: PolicySource, live_policy: Any, spec: WorkerSpec, jobs: list[EpisodeJob],
+         workers: int, progress: bool) -> list[tuple[EpisodeResult, dict[str, Any] | None]]:
+    desc = f"eval {spec.suite}/{spec.split}"
+    if workers == 1:
+        with torch_threads(1):
+            init_worker(source, spec, live_policy)
+            try:
+                return list(_progress(map(run_job, jobs), len(jobs), progress, desc))
+            finally:
+                close_worker()
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(min(workers, len(jobs)), initializer=init_worker,
+                  initargs=(source, spec)) as pool:
+        # imap keeps job order, so results line up with the serial run whatever finishes first
+        return list(_progress(pool.imap(run_job, jobs, chunksize=1), len(jobs), progress, desc))
+
+
+def write_results(result: EvalResult, out: Path) -> None:
+    """Write ``eval.json`` and ``eval.md`` into ``out``."""
+    from mrest.eval.markdown import eval_markdown
+
+    out.mkdir(parents=True, exist_ok=True)
+    result.json_path = out / "eval.json"
+    result.md_path = out / "eval.md"
+    tmp = result.json_path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(result.to_dict(), indent=1))
+    tmp.replace(result.json_path)
+    result.md_path.write_text(eval_markdown(result.to_dict()))
+    if result.timelines:
+        (out / "timeline.json").write_text(json.dumps(result.timelines))
+
+
+def load_eval_json(path: str | Path) -> dict[str, Any]:
+    """Read an ``eval.json`` (raises UserError if missing or not one)."""
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise UserError(f"cannot read eval results {str(p)!r}: {e}") from e
+    if data.get("schema") != SCHEMA:
+        raise UserError(f"{str(p)!r} is not an mrest eval.json (schema {data.get('schema')!r})")
+    return data
