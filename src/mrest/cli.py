@@ -15,6 +15,7 @@ import sys
 COMMANDS: dict[str, str] = {
     "train": "mrest.train.cli",
     "quickstart": "mrest.quickstart",
+    "pretrain-vlm": "mrest.pretrain.cli",
     "data": "mrest.data.commands",
     "eval": "mrest.eval.commands",
     "report": "mrest.eval.report_command",

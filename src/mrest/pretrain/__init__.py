@@ -1,0 +1,1 @@
+"""Pretraining of the ``mini`` VLM backend: corpus rendering, captions, contrastive training."""
