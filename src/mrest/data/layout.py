@@ -28,7 +28,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import zarr
 
+from mrest.data.errors import DatasetError
 from mrest.streams import StreamSpec
 
 FORMAT_NAME = "mrest-multirate"
@@ -119,3 +121,76 @@ def new_document(streams: list[StreamSpec], suite: dict[str, Any]) -> dict[str, 
         "alloc": {s.name: 0 for s in streams},
         "episodes": [],
     }
+
+
+# ------------------------------------------------------------ reading the committed state
+
+def load_document(path: Path) -> dict[str, Any]:
+    meta = path / META_FILE
+    if not meta.is_file():
+        raise DatasetError(f"not an mrest dataset (no {META_FILE})", path=path)
+    try:
+        doc = json.loads(meta.read_text())
+    except (OSError, ValueError) as e:
+        raise DatasetError(f"cannot parse {META_FILE}: {e}", path=path) from e
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT_NAME:
+        raise DatasetError(f"{META_FILE} is not a {FORMAT_NAME!r} document",
+                           path=path)
+    version = doc.get("format_version")
+    if version != FORMAT_VERSION:
+        raise DatasetError(f"unknown format version {version!r} (this mrest reads version "
+                           f"{FORMAT_VERSION})", path=path)
+    return doc
+
+
+def specs_of(doc: dict[str, Any], path: Path) -> tuple[dict[str, StreamSpec], dict[str, int]]:
+    specs: dict[str, StreamSpec] = {}
+    blocks: dict[str, int] = {}
+    for d in doc.get("streams", []):
+        try:
+            spec = StreamSpec.from_dict(d)
+            blocks[spec.name] = int(d["block"])
+        except (KeyError, ValueError, TypeError) as e:
+            raise DatasetError(f"invalid stream spec in document: {e}", path=path,
+                               stream=d.get("name") if isinstance(d, dict) else None) from e
+        specs[spec.name] = spec
+    if not specs:
+        raise DatasetError("document declares no streams", path=path)
+    return specs, blocks
+
+
+def open_stream_arrays(root: zarr.Group, path: Path, spec: StreamSpec, block: int,
+                        committed_end: int) -> tuple[zarr.Array, zarr.Array]:
+    """Open and structurally check ``streams/<name>/{data,t_ns}`` against the spec."""
+    name = spec.name
+    try:
+        data = root[f"{STREAMS_GROUP}/{name}/data"]
+        t_ns = root[f"{STREAMS_GROUP}/{name}/t_ns"]
+    except (KeyError, FileNotFoundError, ValueError) as e:
+        raise DatasetError(f"missing stream arrays in the store ({e})", path=path,
+                           stream=name) from e
+    if not isinstance(data, zarr.Array) or not isinstance(t_ns, zarr.Array):
+        raise DatasetError("stream data / t_ns are not zarr arrays", path=path, stream=name)
+    if np.dtype(data.dtype) != np.dtype(spec.dtype) or tuple(data.shape[1:]) != spec.shape:
+        raise DatasetError(f"stored data is {np.dtype(data.dtype).name}{list(data.shape[1:])}, "
+                           f"spec says {spec.dtype}{list(spec.shape)}", path=path, stream=name)
+    if np.dtype(t_ns.dtype) != np.int64 or t_ns.ndim != 1:
+        raise DatasetError(f"t_ns must be 1-D int64, got {t_ns.dtype}{list(t_ns.shape)}",
+                           path=path, stream=name)
+    if data.chunks[0] != block or t_ns.chunks[0] != block:
+        raise DatasetError(f"chunk length {data.chunks[0]}/{t_ns.chunks[0]} != block {block}",
+                           path=path, stream=name)
+    for arr, what in ((data, "data"), (t_ns, "t_ns")):
+        if arr.shape[0] < committed_end:
+            raise DatasetError(f"{what} has {arr.shape[0]} samples but committed episodes "
+                               f"need {committed_end} (truncated store)", path=path, stream=name)
+    return data, t_ns
+
+
+def committed_end(doc: dict[str, Any], name: str) -> int:
+    end = 0
+    for ep in doc["episodes"]:
+        s = ep.get("streams", {}).get(name)
+        if s is not None and int(s["length"]) > 0:
+            end = max(end, int(s["start"]) + int(s["length"]))
+    return end
