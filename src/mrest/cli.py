@@ -19,6 +19,8 @@ COMMANDS: dict[str, str] = {
     "data": "mrest.data.commands",
     "eval": "mrest.eval.commands",
     "report": "mrest.eval.report_command",
+    "run": "mrest.runtime.commands.run",
+    "bench": "mrest.runtime.commands.bench",
 }
 
 

@@ -248,23 +248,11 @@ def run_benchmark(cfg: BenchConfig) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     import argparse
 
+    from mrest.runtime.commands.bench import add_runtime_arguments
+
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_arguments(p)
-    args = p.parse_args(argv)
-    return run_cli(args)
-
-
-def add_arguments(p) -> None:
-    d = BenchConfig()
-    p.add_argument("--json", default=None, help="write the result JSON here (also printed)")
-    p.add_argument("--duration", type=float, default=d.duration_s,
-                   help=f"seconds per mode (default {d.duration_s})")
-    p.add_argument("--fast-hz", type=float, default=d.fast_hz)
-    p.add_argument("--mid-hz", type=float, default=d.mid_hz)
-    p.add_argument("--slow-hz", type=float, default=d.slow_hz)
-    p.add_argument("--image-size", type=int, default=d.image_size)
-    p.add_argument("--intra-op-threads", type=int, default=d.intra_op_threads,
-                   help="torch threads per stage thread (default 1)")
+    add_runtime_arguments(p)
+    return run_cli(p.parse_args(argv))
 
 
 def run_cli(args) -> int:

@@ -95,6 +95,12 @@ class RunMetrics:
             for s, v in stale.items()
         }
         if per_action:
+            out["ticks"] = {}
+            for s in self.stage_rates_hz:
+                rs = self.of(s)
+                out["ticks"][s] = {"tick_ns": [r.tick_ns for r in rs],
+                                   "start_ns": [r.start_ns for r in rs],
+                                   "end_ns": [r.end_ns for r in rs]}
             recs = self.of(self.action_stage)
             out["actions"] = {
                 "tick_ns": [r.tick_ns for r in recs],

@@ -62,6 +62,25 @@ class ReplayRobot(Robot):
         robot._span_ns = NS_PER_S
         return robot
 
+    @classmethod
+    def from_dataset(cls, path: str, episode: int, streams: list[str] | None = None,
+                     loop: bool = False, **kw) -> ReplayRobot:
+        """Replay one episode of a recorded multi-rate store (``mrest.data.store``)."""
+        from mrest.data.store import Dataset
+
+        ds = Dataset.open(path)
+        if not 0 <= episode < len(ds):
+            raise IndexError(f"episode {episode} not in {path} ({len(ds)} episodes)")
+        names = streams or [n for n, s in ds.streams.items() if s.kind != "action"]
+        specs = {n: ds.streams[n] for n in names}
+        robot = cls(specs, {n: ds.times(episode, n) for n in names},
+                    {n: ds.read(episode, n) for n in names}, loop=loop, **kw)
+        robot.instruction = ds.episodes[episode].instruction
+        return robot
+
+    instruction: str = ""
+    """The recorded episode's instruction, when replaying a dataset."""
+
     def start(self, clock: Clock, sink: SampleSink) -> None:
         self._thread = threading.Thread(target=self._publish, args=(clock, sink),
                                         name="replay-robot", daemon=True)

@@ -1,0 +1,1 @@
+"""Console sub-commands of the runtime: ``mrest run`` and ``mrest bench``."""

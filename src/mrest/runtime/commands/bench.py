@@ -1,0 +1,34 @@
+"""``mrest bench runtime --json PATH``: the multi-rate runtime against a synchronous loop."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_runtime_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of the runtime benchmark (shared by the CLI and ``benchmarks/runtime.py``)."""
+    p.add_argument("--json", default=None, help="write the result JSON here (also printed)")
+    p.add_argument("--duration", type=float, default=10.0,
+                   help="seconds of each mode, multi-rate then synchronous (default 10)")
+    p.add_argument("--fast-hz", type=float, default=200.0, help="fast stage rate (default 200)")
+    p.add_argument("--mid-hz", type=float, default=20.0, help="mid stage rate (default 20)")
+    p.add_argument("--slow-hz", type=float, default=5.0, help="slow stage rate (default 5)")
+    p.add_argument("--image-size", type=int, default=224, help="camera side (default 224)")
+    p.add_argument("--intra-op-threads", type=int, default=1,
+                   help="torch threads per stage thread (default 1)")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="benchmarks (runtime: multi-rate vs synchronous loop)")
+    which = p.add_subparsers(dest="bench", metavar="BENCH")
+    r = which.add_parser("runtime", help="multi-rate runtime vs synchronous loop, same policy "
+                                         "(paper-sized models, random weights), JSON out")
+    add_runtime_arguments(r)
+    r.set_defaults(func=_runtime)
+    p.set_defaults(func=lambda args: p.print_help() or 0)
+
+
+def _runtime(args: argparse.Namespace) -> int:
+    from mrest.runtime.bench import run_cli
+
+    return run_cli(args)

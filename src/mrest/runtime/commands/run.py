@@ -1,0 +1,142 @@
+"""``mrest run``: deploy a trained policy in the real-time multi-rate runtime.
+
+    mrest run --checkpoint C --robot sim --duration 60 --out DIR
+    mrest run --checkpoint C --robot replay --data D --episode 0 --duration 10 --out DIR
+
+Shows a live status line; writes ``DIR/metrics.json`` (per stage achieved rate, latency and
+lateness percentiles, deadline misses; per action the staleness of every input; watchdog trip)
+and ``DIR/timeline.png``. Exit code 0 on a clean run, 1 when the watchdog tripped (the robot
+held position), 130 on Ctrl-C (outputs are still written).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+from mrest.cli import UserError
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run a policy in real time on a (simulated) robot")
+    p.add_argument("--checkpoint", required=True, help="checkpoint directory (mrest train)")
+    p.add_argument("--robot", choices=("sim", "replay"), default="sim",
+                   help="sim: MT-Coarse in real time; replay: a recorded episode, open loop")
+    p.add_argument("--duration", type=float, default=60.0, help="seconds (default 60)")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--rate", action="append", default=[], metavar="STAGE=HZ",
+                   help="override a stage rate, e.g. --rate fast=200 (repeatable)")
+    p.add_argument("--instruction", default=None,
+                   help="language instruction (default: the sim episode's / recorded one)")
+    p.add_argument("--seed", type=int, default=0, help="sim episode seed")
+    p.add_argument("--data", default=None, help="--robot replay: dataset path")
+    p.add_argument("--episode", type=int, default=0, help="--robot replay: episode index")
+    p.add_argument("--vlm-path", default=None, help="where the VLM weights are (hf-clip)")
+    p.add_argument("--intra-op-threads", type=int, default=1,
+                   help="torch threads per stage thread (default 1)")
+    p.set_defaults(func=run)
+
+
+def parse_rates(items: list[str]) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for item in items:
+        stage, sep, hz = item.partition("=")
+        try:
+            value = float(hz)
+        except ValueError:
+            value = -1.0
+        if not sep or not stage or not value > 0:
+            raise UserError(f"--rate {item!r}: expected STAGE=HZ with HZ > 0, e.g. fast=200")
+        out[stage] = value
+    return out
+
+
+def check_streams(policy: Any, robot: Any) -> None:
+    """Every stream a stage reads must come from the robot with the trained shape and dtype."""
+    for st in policy.stages:
+        for s in st.streams:
+            want = policy.streams[s]
+            have = robot.stream_specs.get(s)
+            if have is None:
+                raise UserError(f"the policy's {st.name!r} stage reads stream {s!r}, which the "
+                                f"robot does not publish (it has {sorted(robot.stream_specs)})")
+            if (have.shape, have.dtype) != (want.shape, want.dtype):
+                raise UserError(f"stream {s!r}: the robot publishes {have.shape} {have.dtype}, "
+                                f"the policy was trained on {want.shape} {want.dtype}")
+
+
+def make_robot(args: argparse.Namespace, policy: Any) -> Any:
+    if args.robot == "replay":
+        if not args.data:
+            raise UserError("--robot replay needs --data DATASET (and --episode I)")
+        from mrest.runtime.robots.replay import ReplayRobot
+
+        try:
+            return ReplayRobot.from_dataset(args.data, args.episode, loop=True)
+        except (IndexError, FileNotFoundError, ValueError) as e:
+            raise UserError(str(e)) from e
+    from mrest.runtime.robots.sim import SimRobot
+
+    suite = (getattr(policy, "checkpoint_document", None) or {}).get("suite", {})
+    return SimRobot.for_policy(policy, suite=suite, seed=args.seed)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.duration <= 0:
+        raise UserError(f"--duration must be > 0, got {args.duration}")
+    rates = parse_rates(args.rate)
+    from mrest.runtime.executor import Executor, ExecutorConfig
+    from mrest.runtime.plot import plot_run_timeline
+    from mrest.train.checkpoint import CheckpointError, load_policy
+
+    try:
+        policy = load_policy(args.checkpoint, vlm_path=args.vlm_path)
+    except (CheckpointError, FileNotFoundError) as e:
+        raise UserError(str(e)) from e
+    robot = make_robot(args, policy)
+    check_streams(policy, robot)
+    instruction = args.instruction or getattr(robot, "instruction", "") or ""
+    if not instruction:
+        raise UserError("no instruction: pass --instruction TEXT")
+    unknown = set(rates) - {s.name for s in policy.stages}
+    if unknown:
+        raise UserError(f"--rate for unknown stages {sorted(unknown)}; the policy has "
+                        f"{[s.name for s in policy.stages]}")
+    cfg = ExecutorConfig(rates_hz=rates, intra_op_threads=args.intra_op_threads)
+    ex = Executor(policy, robot, cfg, instruction=instruction)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"mrest run: {args.robot} robot, {args.duration:g} s, instruction {instruction!r}; "
+          f"stages " + ", ".join(f"{s.name} {s.rate_hz:g} Hz" for s in ex.stages),
+          file=sys.stderr)
+    tty = sys.stderr.isatty()
+
+    def status(t_s: float, e: Executor) -> None:
+        line = e.status_line(t_s)
+        if tty:
+            print("\r" + line, end="", file=sys.stderr, flush=True)
+        elif int(t_s * 2) % 10 == 0:  # every ~5 s when logging to a file
+            print(line, file=sys.stderr, flush=True)
+
+    result = ex.run(args.duration, on_status=status)
+    if tty:
+        print(file=sys.stderr)
+    summary = result.summary(per_action=True)
+    summary["instruction"] = instruction
+    summary["robot"] = args.robot
+    summary["checkpoint"] = str(args.checkpoint)
+    (out / "metrics.json").write_text(json.dumps(summary))
+    plot_run_timeline(summary, out / "timeline.png")
+    print(ex.status_line(result.duration_s), file=sys.stderr)
+    print(f"wrote {out / 'metrics.json'} and {out / 'timeline.png'}", file=sys.stderr)
+    if result.interrupted:
+        print("mrest run: interrupted; robot stopped cleanly", file=sys.stderr)
+        return 130
+    if result.trip is not None:
+        print(f"mrest run: watchdog tripped, robot held position: {result.trip.detail}",
+              file=sys.stderr)
+        return 1
+    return 0
