@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from mrest.data import layout
 from mrest.data.store import Dataset, DatasetError, DatasetWriter
@@ -224,3 +226,31 @@ def test_dataset_pickles_without_handles(tmp_path: Path) -> None:
     ds.read(0, "wrist_rgb")
     clone = pickle.loads(pickle.dumps(ds))
     np.testing.assert_array_equal(clone.read(0, "wrist_rgb"), ds.read(0, "wrist_rgb"))
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(lengths=st.lists(st.integers(0, 300), min_size=1, max_size=4), data=st.data())
+def test_reads_match_numpy_reference_for_any_lengths_and_indices(lengths, data) -> None:
+    import tempfile
+
+    spec = StreamSpec("v", StreamKind.PROPRIO, (3,), "float32", 100.0)
+    spec_img = StreamSpec("im", StreamKind.RGB, (2, 2, 3), "uint8", 30.0)  # block 1024
+    ref = []
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "ds"
+        with DatasetWriter.create(path, [spec, spec_img], suite={}, durable=False) as w:
+            for i, n in enumerate(lengths):
+                x = np.arange(n * 3, dtype=np.float32).reshape(n, 3) + 1000 * i
+                with w.episode("x", "train", "t") as ep:
+                    ep.add_many("v", np.arange(n) * 10, x)
+                ref.append(x)
+        ds = Dataset.open(path)
+        for i, x in enumerate(ref):
+            n = len(x)
+            np.testing.assert_array_equal(ds.read(i, "v"), x)
+            idx = np.array(data.draw(st.lists(st.integers(-1, max(n - 1, -1)), max_size=20)),
+                           dtype=np.int64)
+            want = np.zeros((idx.size, 3), np.float32)
+            want[idx >= 0] = x[idx[idx >= 0]]
+            np.testing.assert_array_equal(ds.read(i, "v", idx), want)
+            assert ds.read(i, "im").shape == (0, 2, 2, 3)

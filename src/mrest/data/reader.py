@@ -102,6 +102,12 @@ class Dataset:
         state.update(_arrays=None, _cache=OrderedDict(), _cached_bytes=0, _times={})
         return state
 
+    def stored_checksums(self, episode: int, stream: str) -> dict[str, Any]:
+        """``{"length", "crc_t", "crc_data"}`` of one episode's stream: a content fingerprint
+        (e.g. for feature caches) that changes whenever a stored sample or time changes."""
+        ext = self._extent(episode, stream)
+        return {"length": ext.length, "crc_t": list(ext.crc_t), "crc_data": list(ext.crc_data)}
+
     def episodes_in_split(self, split: str | Sequence[str] | None) -> list[int]:
         """Indices of episodes whose split is ``split`` (or one of them; ``None`` = all)."""
         if split is None:

@@ -173,6 +173,11 @@ class MultiRateSampler(torch.utils.data.Dataset):
                              dtype=np.int64)
         return res, act, ctrl
 
+    def action_index(self, index: int) -> int:
+        """Sample index of the action label of item ``index`` (-1 = no action recorded yet)."""
+        slot, k = self._locate_slot(index)
+        return int(self._action_idx[slot][k])
+
     def resolved(self, episode: int) -> dict[str, ResolvedStage]:
         """Per-stage picks of every control tick of a (selected) stored episode."""
         if episode not in self._slot:
