@@ -310,11 +310,13 @@ def add_object_materials(spec, obj: ObjectSpec) -> str:
     return name
 
 
-def add_object_geoms(body, spec, obj: ObjectSpec, contact: dict | None = None) -> None:
+def add_object_geoms(body, spec, obj: ObjectSpec, contact: dict | None = None,
+                     prefix: str = "") -> None:
     """Add the procedural geometry of ``obj`` to MjSpec ``body`` (origin = bottom centre).
 
     ``contact`` optionally overrides contact attributes of every geom (e.g. ``friction``,
-    ``condim``, ``solref``); the suites pass their soft-contact settings here.
+    ``condim``, ``solref``); the suites pass their soft-contact settings here. Geoms are named
+    ``"{body}_{prefix}_{part}"`` (``prefix`` lets one body carry several variants).
     """
     import mujoco
 
@@ -322,11 +324,13 @@ def add_object_geoms(body, spec, obj: ObjectSpec, contact: dict | None = None) -
     s = obj.scale
     b = _BASE[obj.category]
     G = mujoco.mjtGeom
-    contact = {"condim": 4, "friction": np.array([1.0, 0.02, 0.002])} | (contact or {})
+    # conaffinity 3: collide with world/objects (contype 1) and with the robot (contype 2).
+    contact = {"condim": 4, "friction": np.array([1.0, 0.02, 0.002]), "contype": 1,
+               "conaffinity": 3} | (contact or {})
 
     def geom(gtype, size, pos, name_suffix: str, **kw):
         g = body.add_geom()
-        g.name = f"{body.name}_{name_suffix}"
+        g.name = f"{body.name}_{prefix}_{name_suffix}" if prefix else f"{body.name}_{name_suffix}"
         g.type = gtype
         g.size = np.asarray(list(size) + [0.0] * (3 - len(size)), dtype=float)
         g.pos = np.asarray(pos, dtype=float)
@@ -426,6 +430,7 @@ def add_table(spec, with_lights: bool = True) -> None:
     top.pos = np.array([TABLE_CENTER[0] - 0.2, TABLE_CENTER[1], TABLE_TOP_Z - 0.02])
     top.material = "mat_table"
     top.friction = np.array([0.8, 0.01, 0.001])
+    top.contype, top.conaffinity = 1, 3
     floor = wb.add_geom()
     floor.name = "floor"
     floor.type = mujoco.mjtGeom.mjGEOM_PLANE

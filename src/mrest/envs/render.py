@@ -56,8 +56,9 @@ class MultiCameraRenderer:
         self._scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
         self._scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 0
         self._option = mujoco.MjvOption()
-        # Collision geoms (group 3) are hidden; visual meshes are group 0-2.
-        self._option.geomgroup[3] = 0
+        # Visual geoms are groups 0-2; collision-only (3), helpers (4) and switched-off (5) hidden.
+        for group in (3, 4, 5):
+            self._option.geomgroup[group] = 0
         self._camera = mujoco.MjvCamera()
         self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_50.value)

@@ -1,0 +1,122 @@
+"""Scripted experts for the Franka table-top suites, closed-loop on privileged object state.
+
+One state machine covers both skills: approach above the grasp point, descend, close, lift, then
+either hold (``pick_up``) or carry to the goal receptacle, lower, release and retreat
+(``pick_place``). Every tick it re-reads the object pose, so it follows an object that was nudged
+and starts over if the object slips out of the grasp. Actions are the env's: a per-tick TCP
+target move (speed-limited here, clipped again by the env) and a gripper command (+1 close).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+OPEN, CLOSE = -1.0, 1.0
+
+
+@dataclass(frozen=True)
+class ExpertConfig:
+    """Speeds, heights and waits of the pick-and-place expert."""
+
+    fast: float = 0.008
+    """TCP target speed in free space (m per control tick; 0.6 m/s at 75 Hz)."""
+    slow: float = 0.004
+    """TCP target speed near the object and the goal."""
+    hover: float = 0.08
+    """Height above the grasp point from which the descent starts (m)."""
+    close_ticks: int = 18
+    """Ticks to wait with the gripper closing before lifting (0.24 s at 75 Hz)."""
+    release_ticks: int = 12
+    """Ticks to wait with the gripper opening before retreating."""
+    carry_clearance: float = 0.10
+    """Height of the object's bottom above the table while carrying (clears the bin walls)."""
+    pick_up_lift: float = 0.12
+    """Lift of the object's bottom for ``pick_up``."""
+    drop_height: float = 0.025
+    """Height above the receptacle floor at which the object is released."""
+
+
+class PickPlaceExpert:
+    """Pick-and-place / pick-up expert (see the module docstring)."""
+
+    def __init__(self, cfg: ExpertConfig = ExpertConfig()):
+        self.cfg = cfg
+        self.phase = "approach"
+        self._wait = 0
+        self._lost = 0
+
+    def reset(self, env: Any) -> None:
+        self.phase, self._wait, self._lost = "approach", 0, 0
+
+    def _move(self, s: dict, goal: np.ndarray, speed: float) -> np.ndarray:
+        delta = goal - s["tcp_target"]
+        n = float(np.linalg.norm(delta))
+        return delta * (speed / n) if n > speed else delta
+
+    def act(self, env: Any) -> np.ndarray:
+        s = env.privileged_state()
+        grip, goal, speed = self._plan(s)
+        return np.concatenate([self._move(s, goal, speed), [grip]]).astype(np.float32)
+
+    def _plan(self, s: dict) -> tuple[float, np.ndarray, float]:
+        c, fp = self.cfg, s["footprint"]
+        gp, tcp = s["grasp_point"], s["tcp"]
+        grasped_z = fp.grasp_z  # TCP height above the object's bottom while grasped
+        if self.phase in ("lift", "transport", "lower", "hold"):
+            if all(s["touching"]):
+                self._lost = 0
+            else:
+                self._lost += 1
+            if self._lost > 8:  # the object slipped: start over from where it is now
+                self.phase, self._lost = "approach", 0
+
+        if self.phase == "approach":
+            goal = gp + [0.0, 0.0, c.hover]
+            if np.linalg.norm((tcp - goal)[:2]) < 0.008 and abs(tcp[2] - goal[2]) < 0.02:
+                self.phase = "descend"
+            return OPEN, goal, c.fast
+        if self.phase == "descend":
+            if np.linalg.norm((tcp - gp)[:2]) > 0.025:
+                self.phase = "approach"
+            elif np.linalg.norm(tcp - gp) < 0.006:
+                self.phase, self._wait = "close", 0
+            return OPEN, gp, c.slow
+        if self.phase == "close":
+            self._wait += 1
+            if self._wait >= c.close_ticks:
+                self.phase = "lift"
+            return CLOSE, gp, c.slow
+        if s["task"] == "pick_up":
+            lift_z = grasped_z + c.pick_up_lift + 0.01
+            goal = np.array([tcp[0], tcp[1], lift_z])
+            if self.phase == "lift" and tcp[2] > lift_z - 0.01:
+                self.phase = "hold"
+            return CLOSE, goal, c.slow
+        carry_z = grasped_z + c.carry_clearance
+        # Put the object's bottom centre (not the grasp point) over the goal centre.
+        offset = (gp - s["object_pos"])[:2]
+        over_goal = np.array([*(s["goal_pos"] + offset), carry_z])
+        if self.phase == "lift":
+            if tcp[2] > carry_z - 0.02:
+                self.phase = "transport"
+            return CLOSE, np.array([tcp[0], tcp[1], carry_z]), c.fast
+        if self.phase == "transport":
+            if np.linalg.norm((tcp - over_goal)[:2]) < 0.012:
+                self.phase = "lower"
+            return CLOSE, over_goal, c.fast
+        floor = 0.008 if s["goal"] == "plate" else 0.008  # plate top / bin floor height
+        release = over_goal.copy()
+        release[2] = floor + c.drop_height + grasped_z
+        if self.phase == "lower":
+            if tcp[2] < release[2] + 0.006:
+                self.phase, self._wait = "release", 0
+            return CLOSE, release, c.slow
+        if self.phase == "release":
+            self._wait += 1
+            if self._wait >= c.release_ticks:
+                self.phase = "retreat"
+            return OPEN, release, c.slow
+        return OPEN, release + [0.0, 0.0, 0.12], c.fast

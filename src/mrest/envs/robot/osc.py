@@ -1,0 +1,94 @@
+"""Operational-space (Cartesian impedance) control of the Panda, run every physics step.
+
+``tau = J^T Lambda [kp (x_d - x) - kd v; kp_rot e_R - kd_rot w] + N^T tau_posture + bias``
+where ``Lambda = (J M^-1 J^T)^-1`` is the task-space inertia, ``bias`` the gravity and Coriolis
+torques (``qfrc_bias``) and ``N`` the dynamically consistent null space that holds the elbow near
+the home posture. Gains are mass-normalised (1/s^2): ``kp_pos = 350`` is soft, like the real arm
+of the paper, so contacts stay gentle and the wrist force-torque signal is informative.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from mrest.envs.robot.panda import Q_HOME, TORQUE_LIMITS, PandaHandles
+
+
+@dataclass(frozen=True)
+class OSCConfig:
+    """Gains of the operational-space controller (mass-normalised, 1/s^2 and 1/s)."""
+
+    kp_pos: float = 350.0
+    """Translational stiffness."""
+    kp_rot: float = 300.0
+    """Rotational stiffness."""
+    damping_ratio: float = 1.0
+    """Critical damping by default: kd = 2 * ratio * sqrt(kp)."""
+    kp_null: float = 20.0
+    """Joint-space stiffness pulling the redundant degree of freedom to ``Q_HOME``."""
+    max_pos_error: float = 0.05
+    """Clip of the position error (m) so a far target cannot produce a violent pull."""
+
+
+class OperationalSpaceController:
+    """Computes arm joint torques that pull the tool centre point to a target pose.
+
+    Written for speed (it runs ~750 times per simulated second): MuJoCo's sparse ``mj_solveM``
+    and ``mj_mulM`` replace dense inverses of the full mass matrix, and buffers are reused.
+    """
+
+    def __init__(self, model, handles: PandaHandles, cfg: OSCConfig = OSCConfig()):
+        self.model, self.h, self.cfg = model, handles, cfg
+        if not np.array_equal(handles.arm_dof, np.arange(7)):
+            raise ValueError("the Panda must be the first tree of the model (arm dofs 0..6)")
+        nv = model.nv
+        self._jac = np.zeros((6, nv))
+        self._minv_jt = np.zeros((6, nv))
+        self._vec = np.zeros(nv)
+        self._mvec = np.zeros(nv)
+        self._kd_pos = 2 * cfg.damping_ratio * np.sqrt(cfg.kp_pos)
+        self._kd_rot = 2 * cfg.damping_ratio * np.sqrt(cfg.kp_rot)
+        self._kd_null = 2 * np.sqrt(cfg.kp_null)
+        self._limits = np.asarray(TORQUE_LIMITS)
+        self._eye6 = 1e-6 * np.eye(6)
+
+    def torques(self, data, target_pos: np.ndarray, target_rot: np.ndarray) -> np.ndarray:
+        """(7,) joint torques for TCP target position (3,) and rotation matrix (3, 3).
+
+        Needs kinematics, the mass matrix and ``qfrc_bias`` of ``data`` to be current (after
+        ``mj_step1`` or ``mj_forward``).
+        """
+        import mujoco
+
+        m, h, cfg = self.model, self.h, self.cfg
+        jac = self._jac
+        mujoco.mj_jacSite(m, data, jac[:3], jac[3:], h.tcp_site)
+        mujoco.mj_solveM(m, data, self._minv_jt, jac)  # rows: (M^-1 J^T)^T, (6, nv)
+        J = jac[:, :7]  # (6, 7); the arm's dofs come first
+        minv_jt = self._minv_jt[:, :7].T  # (7, 6)
+        qvel = data.qvel[:7]
+        v = J @ qvel  # (6,) TCP twist [linear; angular]
+
+        pos_err = np.clip(target_pos - data.site_xpos[h.tcp_site], -cfg.max_pos_error,
+                          cfg.max_pos_error)
+        R = data.site_xmat[h.tcp_site].reshape(3, 3)
+        T = target_rot
+        # 0.5 * sum_i R[:, i] x T[:, i], written out (np.cross is slow on tiny arrays).
+        rot_err = 0.5 * np.array([(R[1] * T[2] - R[2] * T[1]).sum(),
+                                  (R[2] * T[0] - R[0] * T[2]).sum(),
+                                  (R[0] * T[1] - R[1] * T[0]).sum()])
+        acc = np.concatenate([cfg.kp_pos * pos_err - self._kd_pos * v[:3],
+                              cfg.kp_rot * rot_err - self._kd_rot * v[3:]])
+
+        lam = np.linalg.inv(J @ minv_jt + self._eye6)  # (6, 6) task-space inertia
+        tau_task = J.T @ (lam @ acc)
+        # Dynamically consistent null space: tau_null = (I - J^T J_bar^T) tau_posture.
+        q = data.qpos[h.arm_qpos]
+        self._vec[:7] = cfg.kp_null * (Q_HOME - q) - self._kd_null * qvel
+        mujoco.mj_mulM(m, data, self._mvec, self._vec)
+        tau_posture = self._mvec[:7]
+        tau_null = tau_posture - J.T @ (lam @ (minv_jt.T @ tau_posture))
+        tau = tau_task + tau_null + data.qfrc_bias[:7]
+        return np.clip(tau, -self._limits, self._limits)

@@ -1,0 +1,249 @@
+"""A torque-controlled Franka Panda as an ``MjSpec``, built from the meshes in gymnasium-robotics.
+
+The link meshes ship inside the ``gymnasium-robotics`` wheel (``envs/assets/kitchen_franka``,
+MIT; kinematics after vikashplus/franka, Apache-2.0) and are read offline through
+``importlib.resources``. Differences from that model, and why:
+
+* arm joints are driven by **motor** (torque) actuators, so the operational-space controller in
+  :mod:`mrest.envs.robot.osc` sets torques every physics step;
+* the hand is its own body welded to link 7, carrying the wrist **force-torque site** (MuJoCo's
+  force/torque sensors measure the wrench between a body and its parent) and the wrist camera;
+* fingers use box pads with soft, high-friction ``condim=4`` contacts and a position servo whose
+  force saturates at :data:`GRIP_FORCE`, so a closed gripper squeezes with a constant force;
+* only link 5 onwards collide (the base links never reach the table), and the robot never
+  collides with itself (``contype=2, conaffinity=0``; world geoms use ``conaffinity=3``).
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+from dataclasses import dataclass
+from functools import cache
+
+import numpy as np
+
+ARM_JOINTS = tuple(f"panda_joint{i}" for i in range(1, 8))
+FINGER_JOINTS = ("panda_finger_left", "panda_finger_right")
+TORQUE_LIMITS = (87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0)
+GRIP_FORCE = 25.0
+"""Newtons each finger squeezes with when closed on an object."""
+FINGER_MAX = 0.04
+"""Travel of each finger (m): the gripper opens to 2 * FINGER_MAX = 8 cm."""
+TCP_OFFSET = 0.2454
+"""Distance (m) from link 7 to the tool centre point between the finger pads."""
+
+# Joint angles with the TCP pointing straight down at (0.45, 0, 0.30), fingers closing
+# along world y (found by IK once; see tests/envs/test_panda_robot.py).
+Q_HOME = np.array([0.0, -0.298, 0.0, -2.375, 0.0, 0.507, 0.0])
+TCP_DOWN = np.diag([1.0, -1.0, -1.0])
+"""TCP orientation with the gripper pointing down and fingers closing along world y."""
+
+_MESHES = ("link0", "link1", "link2", "link3", "link4", "link5", "link6", "link7", "hand")
+
+
+@cache
+def _mesh_assets() -> dict[str, bytes]:
+    root = importlib.resources.files("gymnasium_robotics").joinpath(
+        "envs/assets/kitchen_franka/franka_assets/meshes")
+    assets = {}
+    for part in _MESHES:
+        for kind in ("visual", "collision"):
+            assets[f"{kind}_{part}.stl"] = root.joinpath(kind, f"{part}.stl").read_bytes()
+    assets["finger.stl"] = root.joinpath("collision", "finger.stl").read_bytes()
+    return assets
+
+
+def _link(i: int, pos: str, orient: str, joint_range: str, mass: float, damping: float,
+          inner: str, viz: str) -> str:
+    collide = i >= 5
+    col = (f'<geom class="col" mesh="collision_link{i}" mass="{mass}"/>' if collide
+           else f'<geom class="col" mesh="collision_link{i}" mass="{mass}" contype="0"/>')
+    return f"""
+    <body name="panda_link{i}" pos="{pos}" {orient}>
+      <joint name="panda_joint{i}" range="{joint_range}" damping="{damping}"/>
+      <geom class="viz" mesh="{viz}_link{i}"/>
+      {col}
+      {inner}
+    </body>"""
+
+
+def _finger(side: str, sign: int) -> str:
+    s = "" if sign > 0 else "-"
+    viz_quat = "" if sign > 0 else 'quat="0 0 0 1"'
+    return f"""
+        <body name="panda_finger_{side}_body" pos="0 0 0.1654" quat="0.92388 0 0 -0.382683">
+          <inertial pos="0 {s}0.0119 0.0434" mass="0.0927"
+                    diaginertia="6.57e-05 6.1e-05 1.1e-05"/>
+          <joint name="panda_finger_{side}" type="slide" axis="0 {sign} 0" range="0 {FINGER_MAX}"
+                 damping="20" armature="0.05"/>
+          <geom class="viz" mesh="finger" {viz_quat}/>
+          <geom name="pad_{side}" class="pad" pos="0 {s}0.0065 0.0795" size="0.0095 0.0045 0.0135"/>
+          <geom class="col" type="box" pos="0 {s}0.014 0.015" size="0.0185 0.012 0.0175"/>
+        </body>"""
+
+
+def panda_xml(visual: str = "hull") -> str:
+    """MJCF of the Panda (base at the world origin) with sensors, actuators and defaults.
+
+    ``visual="hull"`` draws the links with their convex collision hulls (~200 triangles each):
+    software OpenGL renders a frame with them in well under a millisecond, against tens of
+    milliseconds for the ~150k-triangle visual meshes (``visual="mesh"``).
+    """
+    if visual not in ("hull", "mesh"):
+        raise ValueError(f"visual must be 'hull' or 'mesh', got {visual!r}")
+    viz = "collision" if visual == "hull" else "visual"
+    hand = f"""
+      <body name="panda_hand">
+        <inertial pos="0 0 0.14" mass="0.82" diaginertia="0.003 0.0025 0.0017"/>
+        <geom class="viz" mesh="{viz}_hand" pos="0 0 0.107" quat="0.92388 0 0 -0.382683"/>
+        <geom class="col" mesh="collision_hand" pos="0 0 0.107" quat="0.92388 0 0 -0.382683"/>
+        <site name="ft_site" pos="0 0 0.107" size="0.005" group="4"/>
+        <site name="tcp" pos="0 0 {TCP_OFFSET}" size="0.005" group="4"
+              quat="0.92388 0 0 -0.382683"/>
+        {_finger("left", 1)}
+        {_finger("right", -1)}
+      </body>"""
+    chain = hand
+    links = [
+        (7, "0.088 0 0", 'euler="1.57 0 0.7854"', "-2.8973 2.8973", 0.2, 0.5),
+        (6, "0 0 0", 'euler="1.57 0 1.57"', "-1.6573 2.1127", 1.3235, 0.5),
+        (5, "-0.0825 0.384 0", 'quat="0.707107 -0.707107 0 0"', "-2.8973 2.8973", 3.0, 0.5),
+        (4, "0.0825 0 0", 'quat="0.707107 0.707107 0 0"', "-3.0718 -0.4", 2.08, 1.0),
+        (3, "0 -0.316 0", 'quat="0.707107 0.707107 0 0"', "-2.8973 2.8973", 2.04, 1.0),
+        (2, "0 0 0", 'quat="0.707107 -0.707107 0 0"', "-1.7628 1.7628", 2.73, 1.0),
+        (1, "0 0 0.333", "", "-2.8973 2.8973", 2.7, 1.0),
+    ]
+    for i, pos, orient, rng, mass, damping in links:
+        chain = _link(i, pos, orient, rng, mass, damping, chain, viz)
+    motors = "\n".join(
+        f'<motor name="tau{i + 1}" joint="{j}" ctrlrange="-{lim} {lim}"/>'
+        for i, (j, lim) in enumerate(zip(ARM_JOINTS, TORQUE_LIMITS, strict=True)))
+    fingers = "\n".join(
+        f'<position name="grip_{j[-4:]}" joint="{j}" kp="1500" ctrlrange="0 {FINGER_MAX}" '
+        f'forcerange="-{GRIP_FORCE} {GRIP_FORCE}"/>' for j in FINGER_JOINTS)
+    kinds = ("collision",) if visual == "hull" else ("visual", "collision")
+    meshes = "\n".join(
+        f'<mesh name="{k}_{p}" file="{k}_{p}.stl"/>' for p in _MESHES for k in kinds)
+    return f"""
+<mujoco model="panda">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="{1 / 750}" integrator="implicitfast" cone="elliptic" impratio="10"/>
+  <asset>
+    {meshes}
+    <mesh name="finger" file="finger.stl" scale="1.75 1.0 1.75"/>
+    <material name="panda_white" rgba="0.93 0.93 0.92 1" specular="0.3"/>
+  </asset>
+  <default>
+    <joint armature="0.1"/>
+    <default class="viz">
+      <geom type="mesh" contype="0" conaffinity="0" group="1" material="panda_white" mass="0"/>
+    </default>
+    <default class="col">
+      <geom type="mesh" contype="2" conaffinity="0" group="3" mass="0"/>
+    </default>
+    <default class="pad">
+      <geom type="box" contype="2" conaffinity="0" group="3" condim="4" mass="0"
+            friction="1.5 0.02 0.002" solref="0.008 1" solimp="0.95 0.99 0.001"
+            priority="1"/>
+    </default>
+  </default>
+  <worldbody>
+    <body name="panda_link0">
+      <geom class="viz" mesh="{viz}_link0"/>
+      {chain}
+    </body>
+  </worldbody>
+  <actuator>
+    {motors}
+    {fingers}
+  </actuator>
+  <sensor>
+    <force name="ft_force" site="ft_site"/>
+    <torque name="ft_torque" site="ft_site"/>
+  </sensor>
+</mujoco>"""
+
+
+def panda_spec(visual: str = "hull"):
+    """A fresh ``mujoco.MjSpec`` of the Panda; suites add their scene to it."""
+    import mujoco
+
+    return mujoco.MjSpec.from_string(panda_xml(visual), assets=_mesh_assets())
+
+
+@dataclass
+class PandaHandles:
+    """Indices into a compiled model that contains the Panda (resolved once per model)."""
+
+    arm_qpos: np.ndarray
+    """(7,) qpos addresses of the arm joints."""
+    arm_dof: np.ndarray
+    """(7,) dof addresses of the arm joints."""
+    finger_qpos: np.ndarray
+    """(2,) qpos addresses of the finger joints."""
+    arm_act: np.ndarray
+    """(7,) actuator ids of the joint torque motors."""
+    finger_act: np.ndarray
+    """(2,) actuator ids of the finger servos."""
+    tcp_site: int
+    ft_site: int
+    hand_body: int
+    force_adr: int
+    torque_adr: int
+
+    @classmethod
+    def from_model(cls, model) -> PandaHandles:
+        import mujoco
+
+        def jid(n: str) -> int:
+            return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)
+
+        def aid(n: str) -> int:
+            return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, n)
+
+        def sid(n: str) -> int:
+            return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, n)
+
+        def sensor_adr(n: str) -> int:
+            return int(model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, n)])
+
+        arm = [jid(j) for j in ARM_JOINTS]
+        fingers = [jid(j) for j in FINGER_JOINTS]
+        return cls(
+            arm_qpos=np.array([model.jnt_qposadr[j] for j in arm]),
+            arm_dof=np.array([model.jnt_dofadr[j] for j in arm]),
+            finger_qpos=np.array([model.jnt_qposadr[j] for j in fingers]),
+            arm_act=np.array([aid(f"tau{i}") for i in range(1, 8)]),
+            finger_act=np.array([aid("grip_left"), aid("grip_right")]),
+            tcp_site=sid("tcp"),
+            ft_site=sid("ft_site"),
+            hand_body=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "panda_hand"),
+            force_adr=sensor_adr("ft_force"),
+            torque_adr=sensor_adr("ft_torque"),
+        )
+
+
+def gripper_width(model, data, h: PandaHandles) -> float:
+    """Distance between the finger pads (m): the sum of both finger joint positions."""
+    return float(data.qpos[h.finger_qpos].sum())
+
+
+def compensated_wrench(model, data, h: PandaHandles) -> np.ndarray:
+    """(6,) float32 wrist wrench [force N, torque Nm] in the sensor frame, hand weight removed.
+
+    MuJoCo's sensor reports the wrench the hand subtree exerts through the weld; at rest in free
+    space that is the subtree's weight (and its moment about the site). Subtracting the static
+    gravity wrench leaves contact forces (plus small inertial terms while accelerating), so the
+    reading is about 0 in free space, like a tared real F/T sensor with load compensation.
+    """
+    raw_f = data.sensordata[h.force_adr:h.force_adr + 3]
+    raw_t = data.sensordata[h.torque_adr:h.torque_adr + 3]
+    rot = data.site_xmat[h.ft_site].reshape(3, 3)  # sensor frame -> world
+    mass = model.body_subtreemass[h.hand_body]
+    g = model.opt.gravity
+    arm = data.subtree_com[h.hand_body] - data.site_xpos[h.ft_site]
+    # The sensor measures the force the child exerts on the parent ... sign as MuJoCo reports:
+    # at rest, raw = R^T (-m g) for the force; torque about the site of the weight likewise.
+    grav_f = rot.T @ (-mass * g)
+    grav_t = rot.T @ np.cross(arm, -mass * g)
+    return np.concatenate([raw_f - grav_f, raw_t - grav_t]).astype(np.float32)

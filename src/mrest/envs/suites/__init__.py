@@ -1,0 +1,97 @@
+"""The suite registry: one :class:`SuiteInfo` per task suite, found automatically.
+
+Every module in this package that defines a module-level ``SUITE = SuiteInfo(...)`` is a suite
+(so adding a suite is adding one file; e.g. ``suites/dynamic.py``). Entry points are
+``"module:attribute"`` strings so nothing heavy is imported until an env is made.
+
+    from mrest.envs.suites import SUITES, make_env, make_expert
+    env = make_env("coarse", split="heldout-visual")
+    expert = make_expert("coarse", env)
+"""
+
+from __future__ import annotations
+
+import importlib
+import pkgutil
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class SuiteInfo:
+    """How to build a suite's envs and experts, and what its Gymnasium ids are."""
+
+    name: str
+    """Short name used on the command line, e.g. ``"coarse"``."""
+    env_entry: str
+    """``"module:Class"`` of the env; its constructor takes the ``env_ids`` kwargs."""
+    expert_entry: str
+    """``"module:function"`` taking the env and returning an :class:`mrest.envs.base.Expert`."""
+    stages_entry: str
+    """``"module:function"`` returning the suite's default ``tuple[StageSpec, ...]``."""
+    env_ids: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Gymnasium id -> constructor kwargs, e.g. ``{"mrest/Coarse-v0": {}}``."""
+    splits: tuple[str, ...] = ("train",)
+    """Splits the suite defines."""
+    max_episode_steps: int | None = None
+    """Time limit in control ticks, for ``gymnasium.register`` (the env also truncates)."""
+    description: str = ""
+
+
+def _load(entry: str) -> Any:
+    module, _, attr = entry.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def _discover() -> dict[str, SuiteInfo]:
+    found: dict[str, SuiteInfo] = {}
+    for mod in pkgutil.iter_modules(__path__):
+        if mod.name.startswith("_"):
+            continue
+        info = getattr(importlib.import_module(f"{__name__}.{mod.name}"), "SUITE", None)
+        if isinstance(info, SuiteInfo):
+            found[info.name] = info
+    return found
+
+
+SUITES: dict[str, SuiteInfo] = _discover()
+
+
+def register_suite(info: SuiteInfo) -> None:
+    """Add a suite defined outside this package (and register its Gymnasium ids)."""
+    SUITES[info.name] = info
+    register_gym_ids(info)
+
+
+def get_suite(name: str) -> SuiteInfo:
+    if name not in SUITES:
+        raise KeyError(f"unknown suite {name!r}; choose from {sorted(SUITES)}")
+    return SUITES[name]
+
+
+def make_env(suite: str, **kwargs: Any):
+    """Construct suite ``suite``'s env directly (no Gymnasium wrappers)."""
+    return _load(get_suite(suite).env_entry)(**kwargs)
+
+
+def make_expert(suite: str, env: Any):
+    factory: Callable[[Any], Any] = _load(get_suite(suite).expert_entry)
+    return factory(env)
+
+
+def default_stages(suite: str):
+    return _load(get_suite(suite).stages_entry)()
+
+
+def register_gym_ids(info: SuiteInfo) -> None:
+    import gymnasium as gym
+
+    for env_id, kwargs in info.env_ids.items():
+        if env_id not in gym.registry:
+            gym.register(env_id, entry_point=info.env_entry, kwargs=dict(kwargs),
+                         max_episode_steps=info.max_episode_steps, disable_env_checker=True)
+
+
+for _info in SUITES.values():
+    register_gym_ids(_info)

@@ -1,0 +1,249 @@
+"""MT-Coarse: Franka table-top pick-and-place / pick-up with language goals (MuJoCo).
+
+Streams (names are a fixed contract; see :mod:`mrest.envs.base` for the observation layout):
+
+=====================  ==========  ======================================================
+``third_person_rgb``   (H, W, 3)   uint8 static camera, 30 Hz (cpu preset 96x96)
+``wrist_rgb``          (h, w, 3)   uint8 camera on the hand, 30 Hz (cpu preset 64x64)
+``force_torque``       (6,)        float32 wrist wrench [Fx Fy Fz N, Tx Ty Tz Nm] in the sensor
+                                   frame, hand weight compensated (about 0 in free space), 250 Hz
+``proprio``            (4,)        float32 [TCP x, y, z (m, robot base frame), gripper width
+                                   (m, 0..0.08)], 250 Hz
+``action``             (4,)        float32 [dx, dy, dz, grip], 75 Hz (recorded at tick times)
+=====================  ==========  ======================================================
+
+Action: ``dx, dy, dz`` move the commanded TCP target by that many metres this control tick
+(each clipped to ``max_delta``); the target is kept inside the workspace box and at most
+``max_lead`` ahead of the measured TCP (all limits live in :meth:`CoarseEnv._set_action`).
+``grip`` in [-1, 1]: -1 fully open, +1 closed (squeezing with the servo's force limit); values in
+between command a proportional finger opening. The hand always points down.
+
+Ids: ``mrest/Coarse-v0`` (all tasks), ``mrest/CoarsePickPlace-v0``, ``mrest/CoarsePickUp-v0``;
+kwargs: ``preset`` (``"cpu"`` / ``"paper"``), ``split``, ``render_mode``, or a full ``config``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from mrest.envs.base import MultiRateEnv, action_stream_spec
+from mrest.envs.objects import SPLITS
+from mrest.envs.robot.osc import OSCConfig
+from mrest.envs.suites.coarse_tasks import (
+    PICK_UP_HEIGHT,
+    TASKS,
+    CoarseEpisode,
+    in_receptacle,
+    sample_episode,
+)
+from mrest.streams import StageSpec, StreamKind, StreamSpec
+
+
+@dataclass(frozen=True)
+class CoarseConfig:
+    """Everything that configures MT-Coarse (rates, resolutions, limits, task mix)."""
+
+    preset: str = "cpu"
+    """Name of the preset this config came from (informational)."""
+    third_person_size: tuple[int, int] = (96, 96)
+    """(H, W) of the third-person camera."""
+    wrist_size: tuple[int, int] = (64, 64)
+    """(H, W) of the wrist camera."""
+    camera_hz: float = 30.0
+    """Rate of both cameras."""
+    force_torque_hz: float = 250.0
+    """Rate of the wrist force-torque sensor."""
+    proprio_hz: float = 250.0
+    """Rate of proprioception."""
+    control_hz: float = 75.0
+    """Rate of ``step()`` (one action per tick)."""
+    physics_hz: float = 750.0
+    """Physics and low-level controller rate (1.33 ms step; every default rate divides it)."""
+    episode_s: float = 8.0
+    """Time limit of an episode (sim seconds)."""
+    tasks: tuple[str, ...] = TASKS
+    """Tasks an episode is drawn from."""
+    split: str = "train"
+    """Object split: ``train``, ``heldout-visual`` or ``heldout-geometry``."""
+    n_distractors: tuple[int, int] = (3, 5)
+    """Inclusive range of the number of distractor objects."""
+    max_delta: float = 0.01
+    """Largest per-axis TCP target move per control tick (m): 0.75 m/s at 75 Hz."""
+    max_lead: float = 0.04
+    """Largest distance (m) the commanded target may lead the measured TCP, per axis."""
+    workspace_low: tuple[float, float, float] = (0.25, -0.36, 0.005)
+    """Lower corner of the TCP workspace box (m, robot base frame)."""
+    workspace_high: tuple[float, float, float] = (0.72, 0.36, 0.40)
+    """Upper corner of the TCP workspace box."""
+    osc: OSCConfig = field(default_factory=OSCConfig)
+    """Gains of the operational-space controller."""
+    wrist_fovy: float = 70.0
+    """Vertical field of view of the wrist camera (degrees)."""
+    robot_visual: str = "hull"
+    """``hull`` (fast convex hulls) or ``mesh`` (detailed meshes, slow on software GL)."""
+    render_size: int = 224
+    """Size of ``render()`` frames (third-person camera)."""
+    terminate_on_success: bool = True
+    """End the episode on the first tick the success test holds."""
+
+    def __post_init__(self) -> None:
+        if self.split not in SPLITS:
+            raise ValueError(f"unknown split {self.split!r}; choose from {SPLITS}")
+
+
+PRESETS: dict[str, CoarseConfig] = {
+    "cpu": CoarseConfig(),
+    "paper": CoarseConfig(preset="paper", third_person_size=(224, 224), wrist_size=(224, 224),
+                          robot_visual="mesh"),
+}
+
+
+def make_config(preset: str = "cpu", **overrides: Any) -> CoarseConfig:
+    if preset not in PRESETS:
+        raise ValueError(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")
+    return replace(PRESETS[preset], **overrides)
+
+
+def default_stages() -> tuple[StageSpec, ...]:
+    """MResT's three stages over MT-Coarse's streams (slow 5 Hz, mid 20 Hz, fast 75 Hz)."""
+    return (
+        StageSpec("slow", 5.0, streams=("third_person_rgb",)),
+        StageSpec("mid", 20.0, streams=("wrist_rgb",), upstream=("slow",)),
+        StageSpec("fast", 75.0, streams=("force_torque", "proprio"), upstream=("mid",)),
+    )
+
+
+def sensor_specs(cfg: CoarseConfig) -> dict[str, StreamSpec]:
+    return {
+        "third_person_rgb": StreamSpec("third_person_rgb", StreamKind.RGB,
+                                       (*cfg.third_person_size, 3), "uint8", cfg.camera_hz),
+        "wrist_rgb": StreamSpec("wrist_rgb", StreamKind.RGB, (*cfg.wrist_size, 3), "uint8",
+                                cfg.camera_hz),
+        "force_torque": StreamSpec("force_torque", StreamKind.FORCE_TORQUE, (6,), "float32",
+                                   cfg.force_torque_hz),
+        "proprio": StreamSpec("proprio", StreamKind.PROPRIO, (4,), "float32", cfg.proprio_hz),
+    }
+
+
+class CoarseEnv(MultiRateEnv):
+    """The MT-Coarse Gymnasium environment (see the module docstring)."""
+
+    suite_name = "coarse"
+    suite_version = "0.1"
+
+    def __init__(self, preset: str = "cpu", split: str | None = None,
+                 tasks: tuple[str, ...] | None = None, render_mode: str | None = None,
+                 config: CoarseConfig | None = None, **overrides: Any):
+        cfg = config or make_config(preset, **overrides)
+        if split is not None:
+            cfg = replace(cfg, split=split)
+        if tasks is not None:
+            cfg = replace(cfg, tasks=tuple(tasks))
+        self.cfg = cfg
+        d = cfg.max_delta
+        super().__init__(
+            sensor_specs(cfg), action_stream_spec(4, cfg.control_hz),
+            gym.spaces.Box(np.array([-d, -d, -d, -1.0], np.float32),
+                           np.array([d, d, d, 1.0], np.float32), dtype=np.float32),
+            cfg.control_hz, cfg.physics_hz, cfg.episode_s, cfg.terminate_on_success,
+            render_mode)
+        self.metadata = {**self.metadata, "render_fps": cfg.camera_hz}
+        self._sim: Any = None  # built lazily: check_env and registries construct envs freely
+        self.episode: CoarseEpisode | None = None
+
+    # ------------------------------------------------------------------ simulation
+
+    @property
+    def sim(self):
+        """The :class:`mrest.envs.suites.coarse_sim.CoarseSim` (MuJoCo model, robot, cameras)."""
+        if self._sim is None:
+            from mrest.envs.suites.coarse_sim import CoarseSim
+
+            self._sim = CoarseSim(self.cfg)
+        return self._sim
+
+    def _new_episode(self, rng: np.random.Generator, options: dict[str, Any]) -> None:
+        split = options.get("split", self.cfg.split)
+        tasks = tuple(options.get("tasks", self.cfg.tasks))
+        self.episode = sample_episode(rng, split, tasks, self.cfg.n_distractors)
+        self.sim.start_episode(self.episode)
+        self.instruction, self.task, self.split = (self.episode.instruction, self.episode.task,
+                                                   self.episode.split)
+
+    def _set_action(self, action: np.ndarray) -> None:
+        self.sim.set_action(action)
+
+    def _physics_step(self, fresh: bool) -> None:
+        self.sim.physics_step(fresh)
+
+    def _refresh(self) -> None:
+        self.sim.refresh()
+
+    def _read(self, stream: str) -> np.ndarray:
+        return self.sim.read(stream)
+
+    def _render_frame(self) -> np.ndarray:
+        s = self.cfg.render_size
+        return self.sim.render_camera("third_person", s, s)
+
+    # ------------------------------------------------------------------ task
+
+    def is_success(self) -> bool:
+        ep = self.episode
+        if ep is None:
+            return False
+        pos, _ = self.sim.scene.slot_pose(0)
+        if ep.task == "pick_up":
+            left, right = self.sim.scene.touching_pads(0)
+            return bool(pos[2] > PICK_UP_HEIGHT and left and right)
+        assert ep.goal is not None
+        if not in_receptacle(ep.goal, ep.receptacles[ep.goal], pos):
+            return False
+        return not any(self.sim.scene.touching_pads(0))
+
+    def privileged_state(self) -> dict[str, Any]:
+        """Target object pose, its geometry, goal location, TCP, commanded target, gripper."""
+        return self.sim.privileged_state(self.episode)
+
+    def default_stages(self) -> tuple[StageSpec, ...]:
+        return default_stages()
+
+    def task_config(self) -> dict[str, Any]:
+        return asdict(self.cfg)
+
+    def episode_meta(self) -> dict[str, Any]:
+        return {} if self.episode is None else self.episode.to_dict()
+
+    def close(self) -> None:
+        if self._sim is not None:
+            self._sim.close()
+            self._sim = None
+
+
+def make_expert(env: CoarseEnv):
+    from mrest.envs.experts.pick_place import PickPlaceExpert
+
+    return PickPlaceExpert()
+
+
+def _suite_info():
+    from mrest.envs.suites import SuiteInfo
+
+    return SuiteInfo(
+        name="coarse",
+        env_entry="mrest.envs.suites.coarse:CoarseEnv",
+        expert_entry="mrest.envs.suites.coarse:make_expert",
+        stages_entry="mrest.envs.suites.coarse:default_stages",
+        env_ids={"mrest/Coarse-v0": {},
+                 "mrest/CoarsePickPlace-v0": {"tasks": ("pick_place",)},
+                 "mrest/CoarsePickUp-v0": {"tasks": ("pick_up",)}},
+        splits=SPLITS,
+        description="Franka table-top pick-and-place / pick-up with language goals",
+    )
+
+
+SUITE = _suite_info()

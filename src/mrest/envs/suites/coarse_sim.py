@@ -1,0 +1,125 @@
+"""The MuJoCo side of MT-Coarse: scene, Panda, controller, sensors and cameras."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import mujoco
+import numpy as np
+
+from mrest.envs.render import MultiCameraRenderer
+from mrest.envs.robot.osc import OperationalSpaceController
+from mrest.envs.robot.panda import (
+    FINGER_MAX,
+    Q_HOME,
+    TCP_DOWN,
+    PandaHandles,
+    compensated_wrench,
+)
+from mrest.envs.scene import TableTopScene
+
+if TYPE_CHECKING:
+    from mrest.envs.suites.coarse import CoarseConfig
+    from mrest.envs.suites.coarse_tasks import CoarseEpisode
+
+
+class CoarseSim:
+    """One compiled scene plus the robot's low-level control loop and sensor readers."""
+
+    def __init__(self, cfg: CoarseConfig):
+        self.cfg = cfg
+        max_image = max(*cfg.third_person_size, *cfg.wrist_size, cfg.render_size)
+        self.scene = TableTopScene(n_slots=1 + cfg.n_distractors[1], wrist_fovy=cfg.wrist_fovy,
+                                   max_image=max_image, physics_hz=cfg.physics_hz,
+                                   robot_visual=cfg.robot_visual)
+        self.model, self.data = self.scene.model, self.scene.data
+        self.h = PandaHandles.from_model(self.model)
+        self.osc = OperationalSpaceController(self.model, self.h, cfg.osc)
+        self.target = np.zeros(3)
+        self.finger_target = FINGER_MAX
+        self._finger_q = np.zeros(2)
+        self._lo = np.asarray(cfg.workspace_low, float)
+        self._hi = np.asarray(cfg.workspace_high, float)
+        self._renderer: MultiCameraRenderer | None = None
+        self._readers = {
+            "third_person_rgb": lambda: self.render_camera("third_person",
+                                                           *cfg.third_person_size),
+            "wrist_rgb": lambda: self.render_camera("wrist", *cfg.wrist_size),
+            "force_torque": lambda: compensated_wrench(self.model, self.data, self.h),
+            "proprio": self._proprio,
+        }
+
+    # ------------------------------------------------------------------ episode / control
+
+    def start_episode(self, episode: CoarseEpisode) -> None:
+        m, d, h = self.model, self.data, self.h
+        self.scene.configure(list(episode.placements), dict(episode.receptacles))
+        d.qpos[h.arm_qpos] = Q_HOME
+        d.qpos[h.finger_qpos] = FINGER_MAX
+        mujoco.mj_forward(m, d)
+        self.target = d.site_xpos[h.tcp_site].copy()
+        self.finger_target = FINGER_MAX
+        d.ctrl[h.finger_act] = FINGER_MAX
+
+    def set_action(self, action: np.ndarray) -> None:
+        """Apply the speed, lead and workspace limits, then hold the command (one place)."""
+        tcp = self.data.site_xpos[self.h.tcp_site]
+        lead = self.cfg.max_lead
+        target = np.clip(self.target + action[:3], tcp - lead, tcp + lead)
+        self.target = np.clip(target, self._lo, self._hi)
+        self.finger_target = FINGER_MAX * (1.0 - float(np.clip(action[3], -1, 1))) / 2.0
+
+    def physics_step(self, fresh: bool) -> None:
+        m, d, h = self.model, self.data, self.h
+        if not fresh:
+            mujoco.mj_step1(m, d)
+        self._finger_q[:] = d.qpos[h.finger_qpos]
+        d.ctrl[h.arm_act] = self.osc.torques(d, self.target, TCP_DOWN)
+        d.ctrl[h.finger_act] = self.finger_target
+        mujoco.mj_step2(m, d)
+
+    def refresh(self) -> None:
+        mujoco.mj_forward(self.model, self.data)
+        self._finger_q[:] = self.data.qpos[self.h.finger_qpos]
+
+    # ------------------------------------------------------------------ sensors
+
+    def read(self, stream: str) -> np.ndarray:
+        return self._readers[stream]()
+
+    def _proprio(self) -> np.ndarray:
+        out = np.empty(4, np.float32)
+        out[:3] = self.data.site_xpos[self.h.tcp_site]
+        out[3] = self._finger_q.sum()
+        return out
+
+    def render_camera(self, camera: str, height: int, width: int) -> np.ndarray:
+        if self._renderer is None:
+            self._renderer = MultiCameraRenderer(self.model)
+        return self._renderer.render(self.data, camera, height, width)
+
+    def privileged_state(self, episode: CoarseEpisode | None) -> dict[str, Any]:
+        d, h = self.data, self.h
+        pos, rot = self.scene.slot_pose(0)
+        out: dict[str, Any] = {
+            "tcp": d.site_xpos[h.tcp_site].copy(),
+            "tcp_target": self.target.copy(),
+            "gripper_width": float(self._finger_q.sum()),
+            "object_pos": pos,
+            "object_rot": rot,
+            "touching": self.scene.touching_pads(0),
+        }
+        if episode is not None:
+            fp = episode.target.footprint
+            out.update(
+                task=episode.task, goal=episode.goal, object=episode.target, footprint=fp,
+                grasp_point=pos + rot @ np.array([fp.grasp_x, 0.0, fp.grasp_z]),
+                goal_pos=(None if episode.goal is None
+                          else np.array(episode.receptacles[episode.goal])),
+            )
+        return out
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None

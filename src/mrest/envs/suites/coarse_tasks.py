@@ -1,0 +1,140 @@
+"""Tasks of MT-Coarse: episode sampling, language instructions and success tests.
+
+An episode is a :class:`CoarseEpisode`: a task (``pick_place`` into the bin or onto the plate,
+or ``pick_up``), a target object drawn from the split (:func:`mrest.envs.objects.sample_object`),
+3-5 distractors that an instruction naming the target cannot mean, and non-overlapping start
+poses on the table. Everything is drawn from one ``numpy`` generator, so a seed fixes the episode.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from mrest.envs import objects as lib
+from mrest.envs.objects import ObjectSpec
+from mrest.envs.scene import BIN_INNER_HALF, BIN_WALL_T, PLATE_RADIUS, Placement
+
+TASKS: tuple[str, ...] = ("pick_place", "pick_up")
+
+TEMPLATES: dict[str, tuple[str, ...]] = {
+    "pick_place/bin": ("put the {obj} in the bin", "place the {obj} in the bin",
+                       "move the {obj} into the bin"),
+    "pick_place/plate": ("put the {obj} on the plate", "place the {obj} on the plate",
+                         "move the {obj} onto the plate"),
+    "pick_up": ("pick up the {obj}", "lift the {obj}", "grab the {obj} and lift it"),
+}
+
+OBJECT_REGION = ((0.33, 0.66), (-0.30, 0.30))
+"""(x range, y range) on the table where objects and receptacles may start (m)."""
+RECEPTACLE_X = (0.40, 0.60)
+RECEPTACLE_Y = (0.19, 0.26)
+"""Bin and plate start at |y| in this range, on opposite sides of the table."""
+PICK_UP_HEIGHT = 0.08
+"""Lift (m) of an object's bottom above the table that counts as picked up."""
+
+_YAW_NOISE = {"block": 0.35, "mug": 0.35, "shoe": 0.3}
+_RECEPTACLE_RADIUS = BIN_INNER_HALF + BIN_WALL_T + 0.01
+
+
+@dataclass(frozen=True)
+class CoarseEpisode:
+    """Everything that defines one MT-Coarse episode."""
+
+    task: str
+    """``pick_place`` or ``pick_up``."""
+    split: str
+    """``train``, ``heldout-visual`` or ``heldout-geometry``."""
+    instruction: str
+    """The language goal."""
+    placements: tuple[Placement, ...]
+    """Target first, then distractors."""
+    receptacles: dict[str, tuple[float, float]] = field(default_factory=dict)
+    """Receptacle name -> (x, y) of its centre."""
+    goal: str | None = None
+    """Receptacle the target must end in (``pick_place``) or None."""
+
+    @property
+    def target(self) -> ObjectSpec:
+        return self.placements[0].obj
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "task": self.task, "split": self.split, "instruction": self.instruction,
+            "goal": self.goal,
+            "receptacles": {k: list(v) for k, v in self.receptacles.items()},
+            "objects": [{**p.obj.to_dict(), "pose": list(p.pose)} for p in self.placements],
+        }
+
+
+def sample_yaw(rng: np.random.Generator, obj: ObjectSpec) -> float:
+    """Start yaw: symmetric shapes anywhere; others near a pose the fixed gripper can grasp."""
+    if obj.category in _YAW_NOISE:
+        flip = np.pi * float(rng.integers(2))  # handle / toe to either side
+        return flip + float(rng.uniform(-1, 1)) * _YAW_NOISE[obj.category]
+    return float(rng.uniform(-np.pi, np.pi))
+
+
+def sample_receptacles(rng: np.random.Generator) -> dict[str, tuple[float, float]]:
+    side = 1.0 if rng.integers(2) else -1.0
+    out = {}
+    for name, s in (("bin", side), ("plate", -side)):
+        out[name] = (float(rng.uniform(*RECEPTACLE_X)), s * float(rng.uniform(*RECEPTACLE_Y)))
+    return out
+
+
+def place_objects(rng: np.random.Generator, objs: list[ObjectSpec],
+                  receptacles: dict[str, tuple[float, float]], clearance: float = 0.015,
+                  tries: int = 200) -> list[Placement] | None:
+    """Non-overlapping start poses for ``objs`` (None if the table is too crowded)."""
+    (x0, x1), (y0, y1) = OBJECT_REGION
+    taken: list[tuple[float, float, float]] = [(x, y, _RECEPTACLE_RADIUS)
+                                              for x, y in receptacles.values()]
+    out = []
+    for obj in objs:
+        r = obj.footprint.radius
+        for _ in range(tries):
+            x, y = float(rng.uniform(x0 + r, x1 - r)), float(rng.uniform(y0 + r, y1 - r))
+            if all(np.hypot(x - tx, y - ty) > r + tr + clearance for tx, ty, tr in taken):
+                break
+        else:
+            return None
+        taken.append((x, y, r))
+        out.append(Placement(obj, (x, y, sample_yaw(rng, obj))))
+    return out
+
+
+def sample_episode(rng: np.random.Generator, split: str, tasks: tuple[str, ...] = TASKS,
+                   n_distractors: tuple[int, int] = (3, 5)) -> CoarseEpisode:
+    """Draw a task, a target of ``split``, distractors, poses and an instruction."""
+    if split not in lib.SPLITS:
+        raise ValueError(f"unknown split {split!r}; choose from {lib.SPLITS}")
+    unknown = set(tasks) - set(TASKS)
+    if unknown or not tasks:
+        raise ValueError(f"unknown tasks {sorted(unknown)}; choose from {TASKS}")
+    task = str(rng.choice(list(tasks)))
+    while True:
+        target = lib.sample_object(rng, split)
+        n = int(rng.integers(n_distractors[0], n_distractors[1] + 1))
+        objs = [target, *lib.sample_distractors(rng, split, target, n)]
+        receptacles = sample_receptacles(rng)
+        placements = place_objects(rng, objs, receptacles)
+        if placements is not None:
+            break
+    goal = str(rng.choice(list(receptacles))) if task == "pick_place" else None
+    key = f"pick_place/{goal}" if goal else task
+    instruction = str(rng.choice(TEMPLATES[key])).format(obj=target.description)
+    return CoarseEpisode(task, split, instruction, tuple(placements), receptacles, goal)
+
+
+def in_receptacle(goal: str, centre: tuple[float, float], obj_pos: np.ndarray) -> bool:
+    """Whether an object's bottom centre ``obj_pos`` rests in/on receptacle ``goal``."""
+    dx, dy = obj_pos[0] - centre[0], obj_pos[1] - centre[1]
+    if goal == "bin":
+        inside = max(abs(dx), abs(dy)) < BIN_INNER_HALF
+        return bool(inside and obj_pos[2] < 0.05)
+    if goal == "plate":
+        return bool(np.hypot(dx, dy) < PLATE_RADIUS * 0.9 and -0.01 < obj_pos[2] < 0.03)
+    raise ValueError(f"unknown receptacle {goal!r}")
