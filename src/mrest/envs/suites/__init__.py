@@ -32,11 +32,18 @@ class SuiteInfo:
     """``"module:function"`` returning the suite's default ``tuple[StageSpec, ...]``."""
     env_ids: dict[str, dict[str, Any]] = field(default_factory=dict)
     """Gymnasium id -> constructor kwargs, e.g. ``{"mrest/Coarse-v0": {}}``."""
+    tasks: tuple[str, ...] = ()
+    """Task names; the env constructor accepts ``task=<one of them>`` and ``split=``."""
     splits: tuple[str, ...] = ("train",)
     """Splits the suite defines."""
     max_episode_steps: int | None = None
     """Time limit in control ticks, for ``gymnasium.register`` (the env also truncates)."""
     description: str = ""
+
+    @property
+    def env_id(self) -> str:
+        """The suite's main Gymnasium id (the first of :attr:`env_ids`)."""
+        return next(iter(self.env_ids))
 
 
 def _load(entry: str) -> Any:

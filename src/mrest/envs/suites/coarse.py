@@ -19,7 +19,8 @@ Action: ``dx, dy, dz`` move the commanded TCP target by that many metres this co
 between command a proportional finger opening. The hand always points down.
 
 Ids: ``mrest/Coarse-v0`` (all tasks), ``mrest/CoarsePickPlace-v0``, ``mrest/CoarsePickUp-v0``;
-kwargs: ``preset`` (``"cpu"`` / ``"paper"``), ``split``, ``render_mode``, or a full ``config``.
+kwargs: ``preset`` (``"cpu"`` / ``"paper"``), ``split``, ``task`` (one task) or ``tasks``,
+``render_mode``, a full ``config``, or any :class:`CoarseConfig` field as an override.
 """
 
 from __future__ import annotations
@@ -136,12 +137,18 @@ class CoarseEnv(MultiRateEnv):
     suite_version = "0.1"
 
     def __init__(self, preset: str = "cpu", split: str | None = None,
-                 tasks: tuple[str, ...] | None = None, render_mode: str | None = None,
-                 config: CoarseConfig | None = None, **overrides: Any):
+                 tasks: tuple[str, ...] | None = None, task: str | None = None,
+                 render_mode: str | None = None, config: CoarseConfig | None = None,
+                 **overrides: Any):
         cfg = config or make_config(preset, **overrides)
         if split is not None:
             cfg = replace(cfg, split=split)
+        if task is not None:
+            tasks = (task,)
         if tasks is not None:
+            unknown = set(tasks) - set(TASKS)
+            if unknown or not tasks:
+                raise ValueError(f"unknown tasks {sorted(unknown)}; choose from {TASKS}")
             cfg = replace(cfg, tasks=tuple(tasks))
         self.cfg = cfg
         d = cfg.max_delta
@@ -241,7 +248,9 @@ def _suite_info():
         env_ids={"mrest/Coarse-v0": {},
                  "mrest/CoarsePickPlace-v0": {"tasks": ("pick_place",)},
                  "mrest/CoarsePickUp-v0": {"tasks": ("pick_up",)}},
+        tasks=TASKS,
         splits=SPLITS,
+        max_episode_steps=None,
         description="Franka table-top pick-and-place / pick-up with language goals",
     )
 
