@@ -87,15 +87,18 @@ def test_abort_on_exception_keeps_dataset_unchanged(tmp_path: Path) -> None:
     path = tmp_path / "ds"
     with DatasetWriter.create(path, SPECS, suite={}) as w:
         first = _write_episode(w, 5, 5, seed=0)
+        cam_dir = layout.stream_dir(path, "cam") / "data"
         with pytest.raises(RuntimeError), w.episode("x", "train", "t") as ep:
-            ep.add_many("cam", np.arange(300) * 10, np.ones((300, 4, 4, 3), np.uint8))
+            ep.add_many("cam", np.arange(3000) * 10, np.ones((3000, 4, 4, 3), np.uint8))
+            assert layout.chunk_file(cam_dir, 2, 4).is_file()  # 2 whole chunks flushed
             raise RuntimeError("robot fell over")
+        assert not layout.chunk_file(cam_dir, 1, 4).exists()
+        assert not layout.chunk_file(cam_dir, 2, 4).exists()
         second = _write_episode(w, 2, 2, seed=1)
     ds = Dataset.open(path)
     assert len(ds) == 2
     np.testing.assert_array_equal(ds.read(0, "cam"), first["cam"][1])
     np.testing.assert_array_equal(ds.read(1, "cam"), second["cam"][1])
-    assert ds._open_arrays()["cam"][0].shape[0] == layout.block_length(SPECS[0]) + 2
 
 
 def test_add_rejects_shape_dtype_time_and_unknown_stream(tmp_path: Path) -> None:

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mrest.data import layout
 from mrest.data.store import Dataset, DatasetWriter
 
 # Shared by the child writer and the checks below, so both produce the same bytes.
@@ -94,7 +95,7 @@ def test_sigkill_mid_episode_keeps_committed_and_drops_partial(tmp_path: Path) -
         child.wait(timeout=30)
     assert child.returncode == -signal.SIGKILL
     # The killed episode's first ft chunk (1500 samples = 2 chunks per episode) is on disk ...
-    partial_chunk = path / "streams/ft/data/c/6/0"
+    partial_chunk = layout.chunk_file(layout.stream_dir(path, "ft") / "data", 6, 2)
     assert partial_chunk.exists()
 
     ds = Dataset.open(path)  # full validation: every chunk and checksum

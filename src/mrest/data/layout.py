@@ -8,6 +8,7 @@
       .mrest_writer.lock             flock'ed by the one writer
       streams/<name>/data            (N_total, *shape) samples of every episode, concatenated
       streams/<name>/t_ns            (N_total,) int64 capture times, ns from episode start
+                                     (chunk files flat: data/c.<block>.0.0.0, t_ns/c.<block>)
 
 Each stream is chunked along time in *blocks* of ``block`` samples (the zarr chunk length), and
 every episode starts on a block boundary, so a chunk belongs to exactly one episode and a
@@ -76,9 +77,16 @@ def stream_dir(root: Path, stream: str) -> Path:
     return root / STREAMS_GROUP / stream
 
 
+CHUNK_KEY_ENCODING = {"name": "default", "separator": "."}
+"""Flat chunk files (``c.7.0.0.0``): a commit fsyncs one directory per array, not one per chunk."""
+
+GROW_BLOCKS = 64
+"""Arrays grow by this many chunks at a time (each resize rewrites zarr.json)."""
+
+
 def chunk_file(array_dir: Path, block_index: int, ndim: int) -> Path:
-    """Path of zarr v3's chunk ``(block_index, 0, ..., 0)`` (default '/' key encoding)."""
-    return array_dir.joinpath("c", str(block_index), *(["0"] * (ndim - 1)))
+    """Path of the chunk ``(block_index, 0, ..., 0)`` under :data:`CHUNK_KEY_ENCODING`."""
+    return array_dir / ".".join(["c", str(block_index), *(["0"] * (ndim - 1))])
 
 
 def fsync_file(p: Path) -> None:

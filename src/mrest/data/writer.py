@@ -63,9 +63,10 @@ class DatasetWriter:
                 block = layout.block_length(spec)
                 sg = grp.create_group(spec.name, attributes={"mrest_stream": spec.to_dict()})
                 sg.create_array("data", shape=(0, *spec.shape), chunks=(block, *spec.shape),
-                                dtype=spec.dtype, fill_value=0)
+                                dtype=spec.dtype, fill_value=0,
+                                chunk_key_encoding=layout.CHUNK_KEY_ENCODING)
                 sg.create_array("t_ns", shape=(0,), chunks=(block,), dtype="int64",
-                                fill_value=0)
+                                fill_value=0, chunk_key_encoding=layout.CHUNK_KEY_ENCODING)
             doc = layout.new_document(streams, suite)
             layout.write_json_atomic(path / layout.META_FILE, doc, durable)
             return cls(path, doc, root, lock_fd, durable)
@@ -361,8 +362,10 @@ class EpisodeRecorder:
         a = buf.start + buf.flushed
         b = a + n
         if t_arr.shape[0] < b:
-            data_arr.resize((b, *data_arr.shape[1:]))
-            t_arr.resize((b,))
+            # Grow ahead: the document, not the arrays' shape, says what is committed.
+            grown = b + layout.GROW_BLOCKS * block
+            data_arr.resize((grown, *data_arr.shape[1:]))
+            t_arr.resize((grown,))
         data_arr[a:b] = x[:n]
         t_arr[a:b] = t[:n]
         for j in range(0, n, block):
@@ -373,7 +376,7 @@ class EpisodeRecorder:
         buf.pending = t.size - n
 
     def _fsync_chunks(self) -> None:
-        """Make this episode's chunk files, and the directories naming them, durable."""
+        """Make this episode's chunk files (and the directory naming them) durable."""
         for name, b in self._buf.items():
             spec = self._w.streams[name]
             block = self._w._block(name)
@@ -381,12 +384,9 @@ class EpisodeRecorder:
             first = b.start // block
             for arr_name, ndim in (("data", 1 + len(spec.shape)), ("t_ns", 1)):
                 adir = sdir / arr_name
-                dirs: set[Path] = {adir}
                 for j in range(first, first + layout.num_blocks(b.flushed, block)):
                     f = layout.chunk_file(adir, j, ndim)
                     if f.is_file():  # all-zero chunks are not written by zarr (fill value)
                         layout.fsync_file(f)
-                        dirs.update(p for p in f.parents if p.is_relative_to(adir))
                 layout.fsync_file(adir / "zarr.json")
-                for d in sorted(dirs, key=lambda p: len(p.parts), reverse=True):
-                    layout.fsync_dir(d)
+                layout.fsync_dir(adir)
