@@ -17,6 +17,11 @@ and stream, ``start`` / ``length`` and the crc32 of every block of ``t_ns`` and 
 little-endian sample bytes), so truncation or corruption of any chunk is detected on read. The
 zarr arrays' own ``shape`` may run past the committed end (an episode in progress, or one that
 was killed); readers only trust the document.
+
+Why zarr's own metadata cannot break committed episodes: arrays only grow while recording and
+shrink back only to the committed allocation, and zarr >= 3.1.3's ``LocalStore`` writes every
+file, ``zarr.json`` included, to a temporary file and renames it into place (zarr-python PR
+#3412), so a kill leaves the old or the new ``zarr.json``, both covering every committed sample.
 """
 
 from __future__ import annotations
