@@ -131,9 +131,9 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
     if bad_video:
         raise UserError(f"--video-episodes {bad_video}: only {len(jobs)} episodes "
                         f"(0..{len(jobs) - 1})")
-    spec = WorkerSpec(suite, split, latency.seconds(), frozenset(video_episodes),
-                      None if out is None or not video_episodes else str(out / "videos"),
-                      max_steps, dict(env_kwargs or {}))
+    spec = WorkerSpec(suite, split, latency.seconds(), video_orders=frozenset(video_episodes),
+                      video_dir=None if out is None or not video_episodes else str(out / "videos"),
+                      max_steps=max_steps, env_kwargs=dict(env_kwargs or {}))
     config = {"suite": suite, "split": split, "tasks": task_list, "seed": seed,
               "episodes_per_task": episodes_per_task, "max_steps": max_steps,
               "env_kwargs": spec.env_kwargs, "latency": latency.to_dict()}

@@ -5,6 +5,8 @@ Thin over the suite registry :mod:`mrest.envs.suites`; the only place evaluation
 
 from __future__ import annotations
 
+import importlib
+import inspect
 from collections.abc import Mapping
 from typing import Any
 
@@ -16,38 +18,62 @@ SPLITS = ("train", "heldout-visual", "heldout-geometry")
 
 
 def _registry() -> Any:
-    import mrest.envs  # noqa: F401  (sets MUJOCO_GL, registers the Gymnasium ids)
+    import mrest.envs  # noqa: F401  (sets MUJOCO_GL before MuJoCo loads)
     from mrest.envs import suites
 
     return suites
 
 
-def suite_names() -> list[str]:
-    return sorted(_registry().SUITES)
+def suite_info(suite: str) -> Any:
+    """The registry's ``SuiteInfo`` of ``suite`` (UserError naming the known ones if unknown)."""
+    reg = _registry()
+    if suite not in reg.SUITES:
+        raise UserError(f"unknown suite {suite!r}; known suites: "
+                        f"{', '.join(sorted(reg.SUITES)) or '(none registered)'}")
+    return reg.SUITES[suite]
 
 
-def check_split(split: str) -> None:
-    if split not in SPLITS:
-        raise UserError(f"unknown split {split!r}; choose one of {', '.join(SPLITS)}")
+def _env_class(info: Any) -> Any:
+    module, _, attr = info.env_entry.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def check_split(suite: str, split: str) -> None:
+    splits = tuple(getattr(suite_info(suite), "splits", SPLITS))
+    if split not in splits:
+        raise UserError(f"unknown split {split!r} for suite {suite!r}; choose one of "
+                        f"{', '.join(splits)}")
 
 
 def suite_tasks(suite: str, split: str) -> list[str]:
-    """Task names of ``suite`` evaluated on ``split`` (raises UserError for unknown ones)."""
-    check_split(split)
-    reg = _registry()
-    if suite not in reg.SUITES:
-        raise UserError(f"unknown suite {suite!r}; known suites: {', '.join(suite_names())}")
-    return list(reg.SUITES[suite].tasks)
+    """Task names of ``suite`` evaluated on ``split`` (raises UserError for unknown ones).
+
+    From ``SuiteInfo.tasks`` when the registry records it, else the ``TASKS`` of the env's
+    module.
+    """
+    info = suite_info(suite)
+    check_split(suite, split)
+    tasks = getattr(info, "tasks", None)
+    if not tasks:
+        tasks = importlib.import_module(_env_class(info).__module__).TASKS
+    return list(tasks)
 
 
 def make_env(suite: str, task: str, split: str, env_kwargs: Mapping[str, Any] | None = None
              ) -> Any:
-    """A Gymnasium environment of one task of a suite on one split."""
-    import gymnasium
+    """An environment of one task of a suite on one split (constructed without wrappers).
 
-    reg = _registry()
-    info = reg.SUITES[suite]
-    return gymnasium.make(info.env_id, task=task, split=split, **dict(env_kwargs or {}))
+    Suites take the task as ``task=task`` (the registry's contract) or, in older constructors,
+    as ``tasks=(task,)`` (episodes drawn from a task list); the signature decides.
+    """
+    info = suite_info(suite)
+    params = inspect.signature(_env_class(info)).parameters
+    kwargs: dict[str, Any] = {"split": split, **dict(env_kwargs or {})}
+    if "task" in params or "tasks" not in params:
+        kwargs["task"] = task
+    else:
+        kwargs["tasks"] = (task,)
+    return _registry().make_env(suite, **kwargs)
 
 
 def check_streams(policy_streams: Mapping[str, StreamSpec], stages: tuple[StageSpec, ...],

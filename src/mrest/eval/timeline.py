@@ -82,7 +82,7 @@ def draw_timeline(ax_ticks: Any, ax_stale: Any, tl: Timeline, fontsize: int = 6)
     for stream, vals in tl.action_staleness_ns.items():
         v = np.asarray(vals, np.float64)
         ax_stale.plot(t, np.where(v >= 0, v / 1e6, np.nan), lw=0.8, label=stream)
-    ax_stale.set_ylabel("input staleness (ms)", fontsize=fontsize)
+    ax_stale.set_ylabel("staleness ms", fontsize=fontsize)
     ax_stale.set_xlabel("time (s)", fontsize=fontsize)
     ax_stale.tick_params(labelsize=fontsize)
     if tl.action_staleness_ns:

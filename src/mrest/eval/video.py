@@ -51,7 +51,7 @@ def render_strip(tl: Timeline, width: int, height: int = 200, title: str = ""
     draw_timeline(ax_t, ax_s, tl)
     if title:
         ax_t.set_title(title, fontsize=7)
-    fig.subplots_adjust(left=0.09, right=0.98, top=0.88 if title else 0.97, bottom=0.17,
+    fig.subplots_adjust(left=0.13, right=0.98, top=0.88 if title else 0.97, bottom=0.17,
                         hspace=0.15)
     fig.canvas.draw()
     img = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
@@ -74,6 +74,7 @@ def compose_frames(trace: EpisodeTrace, camera_height: int = 192, title: str = "
     cam_h = max(t.shape[0] for t in tiles)
     width = _round_up(sum(t.shape[1] for t in tiles))
     tl = Timeline.from_records(trace.records, trace.stages, trace.end_ns)
+    title = f"{title}   [{' | '.join(cams)}]" if title else " | ".join(cams)
     strip, x0, x1 = render_strip(tl, width, title=title)
     strip_h = strip.shape[0]
     height = _round_up(cam_h + strip_h)
