@@ -39,8 +39,12 @@ def _summary(report: dict) -> str:
         f"  colour-swap binding {held['binding_colour_swap']['accuracy']:.3f}  "
         f"relation-flip {held['binding_relation_flip']['accuracy']:.3f} (chance 0.5)",
         f"  region localisation {held['localisation']['accuracy']:.3f} "
-        f"(paraphrased {held['localisation_paraphrase']['accuracy']:.3f}, "
-        f"chance {held['localisation']['chance']:.3f})",
+        f"(paraphrased {held['localisation_paraphrase']['accuracy']:.3f}; caption-agnostic "
+        f"{held['localisation']['caption_agnostic']:.3f}, chance "
+        f"{held['localisation']['chance']:.3f})",
+        f"  object-caption match {held['object_caption_match']['accuracy']:.3f} "
+        f"(paraphrased {held['object_caption_match_paraphrase']['accuracy']:.3f}, "
+        f"chance {held['object_caption_match']['chance']:.3f})",
         f"seen pairs: retrieval top-1 image->text {seen['retrieval']['image_to_text_top1']:.3f}",
         f"time: {report['timings']['total_s']:.0f} s  ({report['timings']})",
     ])

@@ -18,13 +18,13 @@ class PretrainConfig:
     """Image tower architecture."""
     scenes: SceneRanges = field(default_factory=SceneRanges)
     """Ranges of the random corpus scenes."""
-    n_train: int = 8000
+    n_train: int = 5000
     """Training scenes (one caption and one region caption per object each)."""
-    n_eval: int = 500
+    n_eval: int = 300
     """Scenes in each evaluation set (held-out pairs; seen pairs)."""
     gallery: int = 100
     """Retrieval gallery size: top-1 is measured among this many images/captions."""
-    steps: int = 450
+    steps: int = 320
     """Optimiser steps."""
     batch_size: int = 128
     """Scenes per step."""
@@ -63,7 +63,7 @@ PRESETS: dict[str, PretrainConfig] = {
     # For tests: seconds.
     "tiny": PretrainConfig(tower=MiniTowerConfig(width=32, depth=2, heads=2, layers=(0, 1),
                                                  embed_dim=32, stem_channels=(8, 16)),
-                           n_train=64, n_eval=32, gallery=16, steps=3, batch_size=16),
+                           n_train=32, n_eval=16, gallery=8, steps=3, batch_size=16),
     # The shipped default: within 10 minutes on 2 CPU cores.
     "default": PretrainConfig(),
     # For users with time: wider, deeper, more data and steps (tens of minutes on CPU).

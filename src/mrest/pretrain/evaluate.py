@@ -56,14 +56,38 @@ def pairwise_preference(img: torch.Tensor, pos: torch.Tensor, neg: torch.Tensor
 
 def localisation(patches: torch.Tensor, corpus: Corpus, region_txt: list[torch.Tensor]
                  ) -> dict[str, float]:
-    """Top-1 patch of each region caption on its object; region_txt[i] is (K_i, E)."""
+    """Top-1 patch of each region caption on its object; region_txt[i] is (K_i, E).
+
+    ``caption_agnostic`` is the same model queried with the mean of the scene's region
+    captions (one query for every object): what "objectness" alone achieves, the baseline the
+    caption must beat. ``chance`` is a uniformly random patch.
+    """
+    hits = agnostic = 0
+    chance, n = 0.0, 0
+    for i, txt in enumerate(region_txt):
+        k = int(corpus.n_objects[i])
+        cov = corpus.coverage[i, :k]                                # (K, N)
+        best = (patches[i] @ txt[:k].T).argmax(0).numpy()           # (K,)
+        hits += int((cov[np.arange(k), best] > 0).sum())
+        mean_query = torch.nn.functional.normalize(txt[:k].mean(0), dim=-1)
+        generic = int((patches[i] @ mean_query).argmax())
+        agnostic += int((cov[:, generic] > 0).sum())
+        chance += float((cov > 0).mean(-1).sum())
+        n += k
+    return {"accuracy": hits / n, "caption_agnostic": agnostic / n, "chance": chance / n,
+            "n": n}
+
+
+def object_caption_match(patches: torch.Tensor, corpus: Corpus,
+                         region_txt: list[torch.Tensor]) -> dict[str, float]:
+    """Does each object's pooled patch embedding pick its own caption among the scene's?"""
     hits, chance, n = 0, 0.0, 0
     for i, txt in enumerate(region_txt):
         k = int(corpus.n_objects[i])
-        best = (patches[i] @ txt[:k].T).argmax(0).numpy()           # (K,)
-        cov = corpus.coverage[i, :k]                                # (K, N)
-        hits += int((cov[np.arange(k), best] > 0).sum())
-        chance += float((cov > 0).mean(-1).sum())
+        cov = torch.from_numpy(corpus.coverage[i, :k])              # (K, N)
+        obj = torch.nn.functional.normalize((cov / cov.sum(-1, keepdim=True)) @ patches[i], dim=-1)
+        hits += int(((obj @ txt[:k].T).argmax(1) == torch.arange(k)).sum())
+        chance += 1.0
         n += k
     return {"accuracy": hits / n, "chance": chance / n, "n": n}
 
@@ -79,7 +103,10 @@ def evaluate_corpus(model: MiniVLM, corpus: Corpus, text, gallery: int) -> dict[
         out[f"binding_{key}"] = pairwise_preference(
             img[idx], text([corpus.captions[i] for i in idx]),
             text([corpus.extra[key][i] for i in idx]))
-    out["localisation"] = localisation(patches, corpus, [text(r) for r in corpus.regions])
-    out["localisation_paraphrase"] = localisation(
-        patches, corpus, [text(r) for r in corpus.extra["region_paraphrase"]])
+    region_txt = [text(r) for r in corpus.regions]
+    out["localisation"] = localisation(patches, corpus, region_txt)
+    region_para = [text(r) for r in corpus.extra["region_paraphrase"]]
+    out["localisation_paraphrase"] = localisation(patches, corpus, region_para)
+    out["object_caption_match"] = object_caption_match(patches, corpus, region_txt)
+    out["object_caption_match_paraphrase"] = object_caption_match(patches, corpus, region_para)
     return out

@@ -11,6 +11,7 @@ import math
 import os
 import platform
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import torch
@@ -23,14 +24,68 @@ from mrest.pretrain.corpus import Corpus, render_corpus
 from mrest.pretrain.evaluate import evaluate_corpus
 from mrest.pretrain.scenes import heldout_pairs
 
+TEXT_CACHE_LIMIT = 200_000
+"""Most sentences kept in the on-disk MiniLM embedding cache."""
+
+
+def _text_cache_paths() -> tuple[Path, Path]:
+    from mrest.models.vlm.mini import cache_root
+    from mrest.models.vlm.mini_text import minilm_identity
+
+    base = cache_root() / "text" / f"minilm-{minilm_identity()['weights_sha256']}"
+    return base.with_suffix(".json"), base.with_suffix(".safetensors")
+
+
+def _load_text_cache() -> dict[str, torch.Tensor]:
+    from safetensors.torch import load_file
+
+    names, vecs = _text_cache_paths()
+    if not (names.exists() and vecs.exists()):
+        return {}
+    try:
+        texts = json.loads(names.read_text())
+        vectors = load_file(str(vecs))["vectors"]
+    except (OSError, ValueError, KeyError):
+        return {}  # a damaged cache is only a lost speed-up
+    if len(texts) != len(vectors):
+        return {}
+    return dict(zip(texts, vectors, strict=True))
+
+
+def _save_text_cache(cache: dict[str, torch.Tensor]) -> None:
+    from safetensors.torch import save_file
+
+    names, vecs = _text_cache_paths()
+    names.parent.mkdir(parents=True, exist_ok=True)
+    texts = list(cache)[-TEXT_CACHE_LIMIT:]
+    tag = f".tmp{os.getpid()}"
+    save_file({"vectors": torch.stack([cache[t] for t in texts]).contiguous()},
+              str(vecs) + tag)
+    Path(str(names) + tag).write_text(json.dumps(texts))
+    os.replace(str(vecs) + tag, vecs)
+    os.replace(str(names) + tag, names)
+
 
 class TextBank:
-    """Frozen MiniLM embeddings of every string the run needs, encoded once."""
+    """Frozen MiniLM embeddings of every string the run needs, encoded once.
 
-    def __init__(self, encoder: MiniLMTextEncoder, texts: list[str], progress: bool) -> None:
+    Embeddings are also kept on disk (``$MRST_CACHE/text``, keyed by the MiniLM weights), so a
+    rebuild with the same corpus seed skips the text encoder, the slowest phase on a busy CPU.
+    """
+
+    def __init__(self, encoder: Callable[[], MiniLMTextEncoder], texts: list[str],
+                 progress: bool, disk_cache: bool = True) -> None:
         unique = list(dict.fromkeys(texts))
+        cached = _load_text_cache() if disk_cache else {}
+        missing = [t for t in unique if t not in cached]
+        fresh = encoder().encode(missing, progress=progress) if missing else None
+        if fresh is not None:
+            cached.update(zip(missing, fresh, strict=True))
+            if disk_cache:
+                _save_text_cache(cached)
         self.index = {t: i for i, t in enumerate(unique)}
-        self.vectors = encoder.encode(unique, progress=progress)   # (U, 384)
+        self.vectors = torch.stack([cached[t] for t in unique])    # (U, 384)
+        self.reused = len(unique) - len(missing)
 
     def ids(self, texts: list[str]) -> torch.Tensor:
         return torch.tensor([self.index[t] for t in texts], dtype=torch.long)
@@ -173,8 +228,7 @@ def pretrain_mini(cfg: PretrainConfig, out_dir: str | Path, progress: bool = Tru
     timings["render_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    encoder = MiniLMTextEncoder()
-    bank = TextBank(encoder, _corpus_texts(train_c) + _corpus_texts(held_c)
+    bank = TextBank(MiniLMTextEncoder, _corpus_texts(train_c) + _corpus_texts(held_c)
                     + _corpus_texts(seen_c), progress)
     timings["encode_text_s"] = time.perf_counter() - t
 
@@ -200,6 +254,7 @@ def pretrain_mini(cfg: PretrainConfig, out_dir: str | Path, progress: bool = Tru
         "timings": {k: round(v, 2) for k, v in timings.items()},
         "machine": {"start": machine_start, "end": _machine()},
         "corpus": {"train_scenes": len(train_c), "unique_texts": len(bank.index),
+                   "texts_reused_from_disk_cache": bank.reused,
                    "heldout_colour_shape_pairs": [f"{c} {k}" for c, k in heldout_pairs()]},
         "loss": {"first": history[0], "last": history[-1]},
     }

@@ -13,7 +13,7 @@ COLOUR_SYNONYMS: dict[str, str] = {
     "red": "crimson", "green": "emerald", "blue": "azure", "yellow": "golden",
     "orange": "tangerine", "purple": "violet", "pink": "rose", "white": "ivory",
     "black": "ebony", "gray": "silver", "brown": "chocolate", "cyan": "turquoise",
-    "magenta": "fuchsia", "lime": "chartreuse", "navy": "dark blue", "teal": "blue-green",
+    "magenta": "fuchsia", "lime": "chartreuse", "navy": "indigo", "teal": "blue-green",
     "olive": "khaki", "maroon": "burgundy", "beige": "cream", "gold": "gilded",
 }
 

@@ -59,12 +59,16 @@ class MiniLMTextEncoder:
 
         path = str(minilm_dir())
         verbosity = hf_logging.get_verbosity()
-        hf_logging.set_verbosity_error()  # silence the weight-loading chatter
+        bars = hf_logging.is_progress_bar_enabled()
+        hf_logging.set_verbosity_error()  # silence the weight-loading chatter and its bar
+        hf_logging.disable_progress_bar()
         try:
             self.tokenizer = AutoTokenizer.from_pretrained(path, local_files_only=True)
             self.model = AutoModel.from_pretrained(path, local_files_only=True)
         finally:
             hf_logging.set_verbosity(verbosity)
+            if bars:
+                hf_logging.enable_progress_bar()
         self.model.eval()
         for p in self.model.parameters():
             p.requires_grad_(False)

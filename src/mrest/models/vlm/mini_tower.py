@@ -151,8 +151,9 @@ class MiniHeads(nn.Module):
         self.text_proj = nn.Sequential(nn.Linear(cfg.text_dim, cfg.embed_dim), nn.GELU(),
                                        nn.Linear(cfg.embed_dim, cfg.embed_dim))
         self.attn_pool_query = nn.Parameter(torch.zeros(cfg.width))
-        self.log_scale_image = nn.Parameter(torch.tensor(math.log(INITIAL_LOGIT_SCALE)))
-        self.log_scale_region = nn.Parameter(torch.tensor(math.log(INITIAL_LOGIT_SCALE)))
+        # Shape (1,), not (): weights_hash views every tensor as bytes, which 0-d ones refuse.
+        self.log_scale_image = nn.Parameter(torch.full((1,), math.log(INITIAL_LOGIT_SCALE)))
+        self.log_scale_region = nn.Parameter(torch.full((1,), math.log(INITIAL_LOGIT_SCALE)))
 
     def image_embedding(self, last: torch.Tensor) -> torch.Tensor:
         """(B, N, D) final tokens -> (B, E) unit vectors (attention pooling + projection)."""
