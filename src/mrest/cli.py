@@ -21,6 +21,8 @@ COMMANDS: dict[str, str] = {
     "report": "mrest.eval.report_command",
     "run": "mrest.runtime.commands.run",
     "bench": "mrest.runtime.commands.bench",
+    "collect": "mrest.envs.commands",
+    "replay": "mrest.envs.replay",
 }
 
 

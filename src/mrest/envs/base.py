@@ -126,6 +126,8 @@ class MultiRateEnv(gym.Env):
 
     suite_name: str = "base"
     suite_version: str = "0"
+    default_env_id: str | None = None
+    """Gymnasium id reported in the metadata when the env was built without ``gym.make``."""
 
     def __init__(self, sensor_specs: dict[str, StreamSpec], action_spec: StreamSpec,
                  action_space: gym.spaces.Box, control_hz: float, physics_hz: float,
@@ -305,7 +307,7 @@ class MultiRateEnv(gym.Env):
         return {
             "suite": self.suite_name,
             "version": self.suite_version,
-            "env_id": getattr(self.spec, "id", None) if self.spec is not None else None,
+            "env_id": self.spec.id if self.spec is not None else self.default_env_id,
             "task_config": self.task_config(),
             "streams": [s.to_dict() for s in self.stream_specs.values()],
             "default_stages": [s.to_dict() for s in self.default_stages()],

@@ -90,6 +90,8 @@ class CoarseConfig:
     """Size of ``render()`` frames (third-person camera)."""
     terminate_on_success: bool = True
     """End the episode on the first tick the success test holds."""
+    blank_cameras: bool = False
+    """Return black camera frames without rendering (expert evaluation; physics unchanged)."""
 
     def __post_init__(self) -> None:
         if self.split not in SPLITS:
@@ -135,6 +137,7 @@ class CoarseEnv(MultiRateEnv):
 
     suite_name = "coarse"
     suite_version = "0.1"
+    default_env_id = "mrest/Coarse-v0"
 
     def __init__(self, preset: str = "cpu", split: str | None = None,
                  tasks: tuple[str, ...] | None = None, task: str | None = None,

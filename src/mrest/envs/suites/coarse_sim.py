@@ -41,10 +41,13 @@ class CoarseSim:
         self._lo = np.asarray(cfg.workspace_low, float)
         self._hi = np.asarray(cfg.workspace_high, float)
         self._renderer: MultiCameraRenderer | None = None
+        blank_tp = np.zeros((*cfg.third_person_size, 3), np.uint8)
+        blank_wr = np.zeros((*cfg.wrist_size, 3), np.uint8)
         self._readers = {
-            "third_person_rgb": lambda: self.render_camera("third_person",
-                                                           *cfg.third_person_size),
-            "wrist_rgb": lambda: self.render_camera("wrist", *cfg.wrist_size),
+            "third_person_rgb": (lambda: blank_tp) if cfg.blank_cameras else (
+                lambda: self.render_camera("third_person", *cfg.third_person_size)),
+            "wrist_rgb": (lambda: blank_wr) if cfg.blank_cameras else (
+                lambda: self.render_camera("wrist", *cfg.wrist_size)),
             "force_torque": lambda: compensated_wrench(self.model, self.data, self.h),
             "proprio": self._proprio,
         }

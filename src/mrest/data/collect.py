@@ -1,0 +1,205 @@
+"""Record scripted-expert demonstrations of any registered suite into the multi-rate store.
+
+Attempt ``i`` of a run with base seed ``s`` resets the env with
+:func:`mrest.envs.experts.evaluate.episode_seed` ``(s, i)``. Workers run attempts in parallel and
+send finished episodes to the parent, which consumes them **in attempt order** and writes the
+first ``episodes`` kept ones; so any number of workers writes exactly the episodes one worker
+would. By default only successful expert episodes are kept (``keep_failures`` keeps all). When
+appending to a dataset, attempts continue after the last attempt recorded there for the same base
+seed, so appending never duplicates an episode.
+
+Every stream is recorded at its native rate with its capture times; ``action`` is recorded at
+the control tick times ``tau_k`` (the action applied from ``tau_k``).
+"""
+
+from __future__ import annotations
+
+import collections
+import multiprocessing as mp
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    """What ``mrest collect`` records."""
+
+    suite: str = "coarse"
+    """Registered suite name."""
+    episodes: int = 10
+    """Number of episodes to write."""
+    out: str = "data/coarse"
+    """Dataset directory (created, or appended to if it exists)."""
+    split: str = "train"
+    """Object split of every episode."""
+    workers: int = 1
+    """Parallel worker processes (1 = record in this process)."""
+    seed: int = 0
+    """Base seed; attempt i uses ``episode_seed(seed, i)``."""
+    keep_failures: bool = False
+    """Also write episodes in which the expert failed (marked ``meta.success = false``)."""
+    max_attempts_factor: float = 3.0
+    """Give up after ``episodes * factor + 10`` attempts (a broken expert must not loop)."""
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+    """Extra constructor kwargs of the suite's env (e.g. ``{"preset": "paper"}``)."""
+
+
+@dataclass
+class EpisodeRecord:
+    """One finished episode, every stream at its native rate (picklable, sent by workers)."""
+
+    attempt: int
+    seed: int
+    instruction: str
+    split: str
+    task: str
+    success: bool
+    t_end_ns: int
+    meta: dict[str, Any]
+    times: dict[str, np.ndarray]
+    """stream -> (N,) int64 capture times."""
+    data: dict[str, np.ndarray]
+    """stream -> (N, *shape) samples."""
+
+
+def record_episode(env: Any, expert: Any, seed: int, attempt: int) -> EpisodeRecord:
+    """Run the expert for one episode and keep every sample of every stream."""
+    obs, _ = env.reset(seed=seed)
+    expert.reset(env)
+    times: dict[str, list[np.ndarray]] = collections.defaultdict(list)
+    data: dict[str, list[np.ndarray]] = collections.defaultdict(list)
+
+    def keep(o: dict[str, Any]) -> None:
+        for name, s in o.items():
+            n = int(s["n"])
+            if n:
+                times[name].append(s["t_ns"][:n].copy())
+                data[name].append(s["data"][:n].copy())
+
+    keep(obs)
+    info: dict[str, Any] = {"is_success": False}
+    act_t, act = [], []
+    while True:
+        a = np.asarray(expert.act(env), dtype=np.float32)
+        act_t.append(env.time_ns)
+        act.append(a)
+        obs, _, term, trunc, info = env.step(a)
+        keep(obs)
+        if term or trunc:
+            break
+    times_np = {k: np.concatenate(v) for k, v in times.items()}
+    data_np = {k: np.concatenate(v) for k, v in data.items()}
+    times_np["action"] = np.asarray(act_t, dtype=np.int64)
+    data_np["action"] = np.stack(act).astype(np.float32)
+    success = bool(info["is_success"])
+    meta = {**env.episode_meta(), "seed": int(seed), "attempt": int(attempt),
+            "success": success, "expert": type(expert).__name__}
+    return EpisodeRecord(attempt, int(seed), env.instruction, env.split, env.task, success,
+                         int(env.time_ns), meta, times_np, data_np)
+
+
+# --------------------------------------------------------------------------- workers
+
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(suite: str, split: str, env_kwargs: dict[str, Any]) -> None:
+    import mrest.envs  # noqa: F401  (MUJOCO_GL before mujoco)
+    from mrest.envs.suites import make_env, make_expert
+
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    env = make_env(suite, split=split, **env_kwargs)
+    _WORKER.update(env=env, expert=make_expert(suite, env))
+
+
+def _worker_run(args: tuple[int, int]) -> EpisodeRecord:
+    attempt, seed = args
+    return record_episode(_WORKER["env"], _WORKER["expert"], seed, attempt)
+
+
+def _attempt_results(cfg: CollectConfig, first_attempt: int, max_attempts: int):
+    """Yield EpisodeRecords in attempt order, running ``cfg.workers`` processes if > 1."""
+    from mrest.envs.experts.evaluate import episode_seed
+
+    attempts = ((i, episode_seed(cfg.seed, i))
+                for i in range(first_attempt, first_attempt + max_attempts))
+    if cfg.workers <= 1:
+        _worker_init(cfg.suite, cfg.split, cfg.env_kwargs)
+        try:
+            for a in attempts:
+                yield _worker_run(a)
+        finally:
+            _WORKER.pop("env").close()
+        return
+    ctx = mp.get_context("spawn")  # fresh GL contexts; no forked MuJoCo/OpenGL state
+    with ctx.Pool(cfg.workers, _worker_init, (cfg.suite, cfg.split, cfg.env_kwargs)) as pool:
+        pending: collections.deque = collections.deque()
+        for a in attempts:
+            pending.append(pool.apply_async(_worker_run, (a,)))
+            if len(pending) >= 2 * cfg.workers:
+                yield pending.popleft().get()
+        while pending:
+            yield pending.popleft().get()
+
+
+def _next_attempt(writer: Any, base_seed: int) -> int:
+    from mrest.data.store import Dataset
+
+    if writer.num_episodes == 0:
+        return 0
+    ds = Dataset.open(writer.path, validate=False)
+    done = [int(e.meta.get("attempt", -1)) for e in ds.episodes
+            if e.meta.get("base_seed") == base_seed]
+    return max(done, default=-1) + 1
+
+
+def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
+    """Record ``cfg.episodes`` expert episodes into ``cfg.out``; returns a summary."""
+    import mrest.envs  # noqa: F401
+    from mrest.data.store import DatasetWriter
+    from mrest.envs.suites import make_env
+
+    probe = make_env(cfg.suite, split=cfg.split, **cfg.env_kwargs)
+    streams = list(probe.stream_specs.values())
+    suite_meta = {"name": cfg.suite, **probe.suite_metadata()}  # "name": what readers show
+    probe.close()
+    max_attempts = int(cfg.episodes * cfg.max_attempts_factor) + 10
+    written, attempts, successes = 0, 0, 0
+    with DatasetWriter.open_or_create(Path(cfg.out), streams, suite_meta) as writer:
+        first = _next_attempt(writer, cfg.seed)
+        bar = _progress(cfg.episodes, progress)
+        results = _attempt_results(cfg, first, max_attempts)
+        try:
+            for rec in results:
+                attempts += 1
+                successes += rec.success
+                if rec.success or cfg.keep_failures:
+                    _write(writer, rec, cfg.seed)
+                    written += 1
+                    bar.update(1)
+                bar.set_postfix(expert_success=f"{successes}/{attempts}")
+                if written >= cfg.episodes:
+                    break
+        finally:
+            results.close()
+            bar.close()
+    return {"out": str(cfg.out), "written": written, "attempts": attempts,
+            "expert_success_rate": successes / max(attempts, 1), "first_attempt": first}
+
+
+def _write(writer: Any, rec: EpisodeRecord, base_seed: int) -> None:
+    with writer.episode(rec.instruction, rec.split, rec.task,
+                        {**rec.meta, "base_seed": int(base_seed)}) as ep:
+        for name, t in rec.times.items():
+            ep.add_many(name, t, rec.data[name])
+        ep.commit(rec.t_end_ns)
+
+
+def _progress(total: int, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, unit="ep", desc="collect", disable=not enabled, dynamic_ncols=True)

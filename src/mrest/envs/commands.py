@@ -1,0 +1,67 @@
+"""``mrest collect``: record scripted-expert demonstrations of a suite into the multi-rate store."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "collect", help="record expert demonstrations into a multi-rate dataset",
+        description="Record scripted-expert episodes (every sensor at its native rate). Only "
+                    "successful expert episodes are kept unless --keep-failures is given. "
+                    "Episode seeds derive from --seed and the attempt index, so any --workers "
+                    "count writes the same episodes. An existing dataset is appended to.")
+    p.add_argument("--suite", default="coarse", help="registered suite (default: coarse)")
+    p.add_argument("--episodes", type=int, required=True, help="episodes to write")
+    p.add_argument("--out", required=True, help="dataset directory (created or appended to)")
+    p.add_argument("--split", default="train",
+                   help="train | heldout-visual | heldout-geometry (default: train)")
+    p.add_argument("--workers", type=int, default=1, help="parallel processes (default: 1)")
+    p.add_argument("--seed", type=int, default=0, help="base seed (default: 0)")
+    p.add_argument("--preset", default=None, help="suite preset, e.g. cpu or paper")
+    p.add_argument("--keep-failures", action="store_true",
+                   help="also write episodes in which the expert failed")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from mrest.cli import UserError
+
+    if args.episodes < 1:
+        raise UserError("--episodes must be >= 1")
+    if args.workers < 1:
+        raise UserError("--workers must be >= 1")
+    import mrest.envs  # noqa: F401  (MUJOCO_GL before mujoco)
+    from mrest.data.collect import CollectConfig, collect
+    from mrest.data.errors import DatasetError
+    from mrest.envs.suites import SUITES
+
+    if args.suite not in SUITES:
+        raise UserError(f"unknown suite {args.suite!r}; choose from {', '.join(sorted(SUITES))}")
+    splits = SUITES[args.suite].splits
+    if args.split not in splits:
+        raise UserError(f"unknown split {args.split!r} for suite {args.suite!r}; choose from "
+                        f"{', '.join(splits)}")
+    env_kwargs = {} if args.preset is None else {"preset": args.preset}
+    cfg = CollectConfig(suite=args.suite, episodes=args.episodes, out=args.out,
+                        split=args.split, workers=args.workers, seed=args.seed,
+                        keep_failures=args.keep_failures, env_kwargs=env_kwargs)
+    try:
+        summary = collect(cfg, progress=not args.no_progress)
+    except (DatasetError, ValueError) as e:
+        raise UserError(str(e)) from e
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"wrote {summary['written']} episodes to {summary['out']} "
+              f"({summary['attempts']} attempts, expert success "
+              f"{summary['expert_success_rate']:.0%})")
+    if summary["written"] < args.episodes:
+        print(f"warning: only {summary['written']} of {args.episodes} episodes succeeded "
+              f"within the attempt limit")
+        return 1
+    return 0
