@@ -76,9 +76,9 @@ class CoarseConfig:
     """Largest per-axis TCP target move per control tick (m): 0.75 m/s at 75 Hz."""
     max_lead: float = 0.04
     """Largest distance (m) the commanded target may lead the measured TCP, per axis."""
-    workspace_low: tuple[float, float, float] = (0.25, -0.36, 0.005)
+    workspace_low: tuple[float, float, float] = (0.25, -0.32, 0.005)
     """Lower corner of the TCP workspace box (m, robot base frame)."""
-    workspace_high: tuple[float, float, float] = (0.72, 0.36, 0.40)
+    workspace_high: tuple[float, float, float] = (0.70, 0.32, 0.32)
     """Upper corner of the TCP workspace box."""
     osc: OSCConfig = field(default_factory=OSCConfig)
     """Gains of the operational-space controller."""
