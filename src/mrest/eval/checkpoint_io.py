@@ -42,7 +42,7 @@ def document_streams(doc: dict[str, Any], where: str) -> dict[str, StreamSpec]:
 def document_suite(doc: dict[str, Any]) -> str | None:
     suite = doc.get("suite")
     if isinstance(suite, dict):
-        suite = suite.get("suite")
+        suite = suite.get("name") or suite.get("suite")
     return None if suite is None else str(suite)
 
 

@@ -122,8 +122,12 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
     if live and workers > 1:
         raise UserError("a live policy object can only be evaluated with workers=1; pass a "
                         "checkpoint path or a picklable factory for parallel workers")
+    # A checkpoint's identity is read from its JSON first: a wrong suite fails before loading.
+    ident = identify(checkpoint) if isinstance(checkpoint, str | Path) else None
+    if ident is not None:
+        _check_suite(ident, suite)
     policy = load_policy(checkpoint)
-    ident = identify(checkpoint, policy)
+    ident = ident or identify(checkpoint, policy)
     _check_compatible(ident, policy, suite, task_list[0], split, env_kwargs, latency)
     jobs = plan_episodes(task_list, episodes_per_task, seed)
     out = Path(out_dir) if out_dir is not None else None
@@ -165,11 +169,16 @@ def _select_tasks(all_tasks: list[str], tasks: Sequence[str] | None, suite: str)
     return list(tasks)
 
 
-def _check_compatible(ident: PolicyIdentity, policy: Any, suite: str, task: str, split: str,
-                      env_kwargs: dict[str, Any] | None, latency: LatencySetting) -> None:
+def _check_suite(ident: PolicyIdentity, suite: str) -> None:
     if ident.suite is not None and ident.suite != suite:
         raise UserError(f"checkpoint {ident.path or ident.method!r} was trained on suite "
-                        f"{ident.suite!r}, not {suite!r}")
+                        f"{ident.suite!r}, not {suite!r}; evaluate it with --suite "
+                        f"{ident.suite} or pass a checkpoint trained on {suite!r}")
+
+
+def _check_compatible(ident: PolicyIdentity, policy: Any, suite: str, task: str, split: str,
+                      env_kwargs: dict[str, Any] | None, latency: LatencySetting) -> None:
+    _check_suite(ident, suite)
     env = make_env(suite, task, split, env_kwargs)
     try:
         env_streams = dict(env.unwrapped.stream_specs)
