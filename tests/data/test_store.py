@@ -81,6 +81,11 @@ def test_committed_episodes_start_on_chunk_boundaries(tmp_path: Path) -> None:
     doc = json.loads((path / layout.META_FILE).read_text())
     block = layout.block_length(SPECS[0])
     assert [e["streams"]["cam"]["start"] for e in doc["episodes"]] == [0, block]
+    # plain zarr readers find the episode boundaries in each stream group
+    import zarr
+
+    bounds = zarr.open_group(path, mode="r")["streams/cam/episode_bounds"][:]
+    assert bounds.tolist() == [[0, 3], [block, block + 3]]
 
 
 def test_abort_on_exception_keeps_dataset_unchanged(tmp_path: Path) -> None:

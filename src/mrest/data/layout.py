@@ -8,6 +8,8 @@
       .mrest_writer.lock             flock'ed by the one writer
       streams/<name>/data            (N_total, *shape) samples of every episode, concatenated
       streams/<name>/t_ns            (N_total,) int64 capture times, ns from episode start
+      streams/<name>/episode_bounds  (E, 2) int64 [start, stop) rows of each episode, for plain
+                                     zarr readers; derived from the document after each commit
                                      (chunk files flat: data/c.<block>.0.0.0, t_ns/c.<block>)
 
 Each stream is chunked along time in *blocks* of ``block`` samples (the zarr chunk length), and
@@ -44,6 +46,7 @@ FORMAT_VERSION = 1
 META_FILE = "mrest_dataset.json"
 LOCK_FILE = ".mrest_writer.lock"
 STREAMS_GROUP = "streams"
+BOUNDS_ARRAY = "episode_bounds"
 
 BLOCK_TARGET_BYTES = 512 * 1024
 """Aim for chunks of about this many raw bytes (big enough for zstd, small enough to cache)."""
@@ -207,3 +210,11 @@ def committed_end(doc: dict[str, Any], name: str) -> int:
         if s is not None and int(s["length"]) > 0:
             end = max(end, int(s["start"]) + int(s["length"]))
     return end
+
+
+def episode_bounds(doc: dict[str, Any], name: str) -> np.ndarray:
+    """(E, 2) int64 ``[start, stop)`` store rows of stream ``name`` in every committed episode."""
+    rows = [(int(e["streams"][name]["start"]),
+             int(e["streams"][name]["start"]) + int(e["streams"][name]["length"]))
+            for e in doc["episodes"]]
+    return np.asarray(rows, dtype=np.int64).reshape(-1, 2)

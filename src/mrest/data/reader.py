@@ -179,6 +179,24 @@ class Dataset:
                 for j in range(layout.num_blocks(self._extent(ep, name).length,
                                                  self._blocks[name])):
                     self._load_block(ep, name, j)
+        self._check_bounds()
+
+    def _check_bounds(self) -> None:
+        """The derived ``episode_bounds`` arrays must agree with the document where present
+        (they may lag by the last episode if a writer was killed right after its commit)."""
+        root = zarr.open_group(store=LocalStore(self.path, read_only=True), mode="r")
+        for name in self.streams:
+            sg = root[f"{layout.STREAMS_GROUP}/{name}"]
+            if layout.BOUNDS_ARRAY not in sg:
+                continue
+            have = np.asarray(sg[layout.BOUNDS_ARRAY][:min(sg[layout.BOUNDS_ARRAY].shape[0],
+                                                           len(self.episodes))])
+            for ep, row in enumerate(have):
+                e = self._extents[ep][name]
+                if (int(row[0]), int(row[1])) != (e.start, e.start + e.length):
+                    raise DatasetError(f"episode_bounds row {row.tolist()} disagrees with the "
+                                       f"document [{e.start}, {e.start + e.length})",
+                                       path=self.path, episode=ep, stream=name)
 
     # -- internals
     def _parse_episode(self, i: int, ep: Any) -> tuple[EpisodeInfo, dict[str, _Extent]]:

@@ -67,6 +67,7 @@ class DatasetWriter:
                                 chunk_key_encoding=layout.CHUNK_KEY_ENCODING)
                 sg.create_array("t_ns", shape=(0,), chunks=(block,), dtype="int64",
                                 fill_value=0, chunk_key_encoding=layout.CHUNK_KEY_ENCODING)
+                _create_bounds(sg)
             doc = layout.new_document(streams, suite)
             layout.write_json_atomic(path / layout.META_FILE, doc, durable)
             return cls(path, doc, root, lock_fd, durable)
@@ -92,6 +93,7 @@ class DatasetWriter:
             root = zarr.open_group(store=LocalStore(path), mode="r+")
             w = cls(path, doc, root, lock_fd, durable)
             w._trim_uncommitted()
+            w._write_bounds(0)  # repairs bounds left behind by a kill right after a commit
             return w
         except BaseException:
             os.close(lock_fd)
@@ -161,7 +163,20 @@ class DatasetWriter:
         layout.write_json_atomic(self.path / layout.META_FILE, doc, self.durable)
         self._doc = doc
         self._active = None
+        self._write_bounds(entry["index"])
         return entry["index"]
+
+    def _write_bounds(self, first: int) -> None:
+        """Mirror episode rows ``first..`` of the document into each ``episode_bounds`` array."""
+        grp = self._root[layout.STREAMS_GROUP]
+        for name in self.streams:
+            sg = grp[name]
+            arr = sg[layout.BOUNDS_ARRAY] if layout.BOUNDS_ARRAY in sg else _create_bounds(sg)
+            rows = layout.episode_bounds(self._doc, name)
+            if arr.shape[0] != rows.shape[0]:
+                arr.resize(rows.shape)
+            if rows.shape[0] > first:
+                arr[first:] = rows[first:]
 
     def _release(self, rec: EpisodeRecorder) -> None:
         if self._active is rec:
@@ -177,6 +192,12 @@ class DatasetWriter:
                     arr.resize((keep, *arr.shape[1:]))
         for partial in (self.path / layout.STREAMS_GROUP).rglob("*.partial"):
             partial.unlink(missing_ok=True)  # zarr's temp files from a write that was killed
+
+
+def _create_bounds(stream_group: zarr.Group) -> zarr.Array:
+    return stream_group.create_array(layout.BOUNDS_ARRAY, shape=(0, 2), chunks=(4096, 2),
+                                     dtype="int64", fill_value=0,
+                                     chunk_key_encoding=layout.CHUNK_KEY_ENCODING)
 
 
 def _lock(path: Path) -> int:
