@@ -1,0 +1,71 @@
+"""``mrest collect`` / ``mrest replay``: multi-rate recording, worker determinism, append."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import mrest.envs  # noqa: F401
+from mrest.cli import main
+from mrest.data.collect import CollectConfig, collect
+from mrest.data.store import Dataset
+
+FAST = {"episode_s": 4.0}
+
+
+def _streams_equal(a: Dataset, b: Dataset, i: int, j: int) -> None:
+    for s in a.streams:
+        np.testing.assert_array_equal(a.times(i, s), b.times(j, s), err_msg=s)
+        np.testing.assert_array_equal(a.read(i, s), b.read(j, s), err_msg=s)
+
+
+@pytest.mark.slow
+def test_workers_write_the_same_episodes_as_one_worker(tmp_path):
+    one = collect(CollectConfig(episodes=2, out=str(tmp_path / "one"), env_kwargs=FAST),
+                  progress=False)
+    two = collect(CollectConfig(episodes=2, out=str(tmp_path / "two"), workers=2,
+                                env_kwargs=FAST), progress=False)
+    assert one["written"] == two["written"] == 2
+    a, b = Dataset.open(tmp_path / "one"), Dataset.open(tmp_path / "two")
+    for i in range(2):
+        assert a.episodes[i].meta["seed"] == b.episodes[i].meta["seed"]
+        assert a.episodes[i].instruction == b.episodes[i].instruction
+        _streams_equal(a, b, i, i)
+
+
+def test_collect_records_native_rates_and_appends_new_episodes(tmp_path):
+    out = tmp_path / "d"
+    s1 = collect(CollectConfig(episodes=1, out=str(out), seed=4, env_kwargs=FAST),
+                 progress=False)
+    assert s1["written"] == 1
+    s2 = collect(CollectConfig(episodes=1, out=str(out), seed=4, env_kwargs=FAST),
+                 progress=False)
+    ds = Dataset.open(out)
+    assert len(ds) == 2
+    assert s2["first_attempt"] == s1["attempts"]  # appending continues, never repeats
+    assert ds.episodes[0].meta["seed"] != ds.episodes[1].meta["seed"]
+    for ep in ds.episodes:
+        assert ep.meta["success"] is True and ep.split == "train"
+        dur = ep.t_end_ns / 1e9
+        for name, rate in (("third_person_rgb", 30), ("force_torque", 250), ("action", 75)):
+            t = ds.times(ep.index, name)
+            assert t[0] == 0 and np.all(np.diff(t) > 0)
+            assert abs(len(t) - dur * rate) <= 2, (name, len(t), dur * rate)
+    assert ds.suite["name"] == "coarse" and ds.suite["default_stages"]
+
+    video = tmp_path / "ep.mp4"
+    assert main(["replay", str(out), "--episode", "1", "--out", str(video)]) == 0
+    import imageio.v2 as imageio
+
+    frames = [f for f in imageio.get_reader(str(video), format="FFMPEG")]  # noqa: C416
+    assert len(frames) == len(ds.times(1, "third_person_rgb"))
+    assert frames[0].shape[0] > 96 and frames[0].std() > 5
+
+
+def test_cli_rejects_bad_input_cleanly(tmp_path, capsys):
+    assert main(["collect", "--episodes", "1", "--out", str(tmp_path / "x"),
+                 "--split", "nowhere"]) == 2
+    assert "unknown split" in capsys.readouterr().err
+    assert main(["collect", "--suite", "nope", "--episodes", "1", "--out",
+                 str(tmp_path / "x")]) == 2
+    assert main(["replay", str(tmp_path / "missing"), "--out", str(tmp_path / "v.mp4")]) == 2
