@@ -29,7 +29,7 @@ from mrest.eval.policy_source import (
 )
 from mrest.eval.rollout import EpisodeResult
 from mrest.eval.seeds import EpisodeJob, plan_episodes
-from mrest.eval.suite_io import check_streams, make_env, suite_tasks
+from mrest.eval.suite_io import check_streams, make_env, suite_info, suite_tasks
 from mrest.eval.workers import WorkerSpec, close_worker, init_worker, run_job, torch_threads
 from mrest.policy_api import StagedPolicy
 
@@ -137,7 +137,8 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
                         f"(0..{len(jobs) - 1})")
     spec = WorkerSpec(suite, split, latency.seconds(), video_orders=frozenset(video_episodes),
                       video_dir=None if out is None or not video_episodes else str(out / "videos"),
-                      max_steps=max_steps, env_kwargs=dict(env_kwargs or {}))
+                      max_steps=max_steps, env_kwargs=dict(env_kwargs or {}),
+                      suite_info=suite_info(suite))
     config = {"suite": suite, "split": split, "tasks": task_list, "seed": seed,
               "episodes_per_task": episodes_per_task, "max_steps": max_steps,
               "env_kwargs": spec.env_kwargs, "latency": latency.to_dict()}

@@ -37,6 +37,9 @@ class WorkerSpec:
     """Cap on control steps per episode (None = the environment's own limit)."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """Extra keyword arguments for every environment."""
+    suite_info: Any = None
+    """The registry's ``SuiteInfo``, re-registered in workers where it is missing (suites
+    registered at run time, outside ``mrest.envs.suites``)."""
 
 
 class _State:
@@ -50,6 +53,11 @@ def init_worker(source: PolicySource, spec: WorkerSpec, policy: Any = None) -> N
     import torch
 
     torch.set_num_threads(1)
+    if spec.suite_info is not None:
+        from mrest.envs.suites import SUITES, register_suite
+
+        if spec.suite not in SUITES:
+            register_suite(spec.suite_info)
     _State.policy = policy if policy is not None else load_policy(source)
     _State.spec = spec
     _State.envs = {}
