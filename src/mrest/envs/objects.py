@@ -485,7 +485,7 @@ def render_scene(objects: Sequence[ObjectSpec], poses: Sequence[Sequence[float]]
     for i, (obj, pose) in enumerate(zip(objects, poses, strict=True)):
         add_free_object(spec, obj, pose, f"obj{i}", free=False)
     add_camera(spec.worldbody, "view", camera or THIRD_PERSON_CAMERA)
-    configure_fast_visuals(spec, max(h, w))
+    configure_fast_visuals(spec, w, h)
     model = spec.compile()
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)

@@ -23,12 +23,12 @@ _GL_CONTEXT: Any = None
 _GL_SIZE = 0
 
 
-def configure_fast_visuals(spec: mujoco.MjSpec, max_size: int) -> None:
+def configure_fast_visuals(spec: mujoco.MjSpec, width: int, height: int | None = None) -> None:
     """Turn off the expensive visual features of ``spec`` and size its offscreen buffer."""
     spec.visual.quality.offsamples = 0
     spec.visual.quality.shadowsize = 0
-    spec.visual.global_.offwidth = max(int(max_size), 64)
-    spec.visual.global_.offheight = max(int(max_size), 64)
+    spec.visual.global_.offwidth = max(int(width), 64)
+    spec.visual.global_.offheight = max(int(height or width), 64)
     for light in spec.lights:
         light.castshadow = False
 
@@ -38,7 +38,7 @@ def _gl_context(size: int) -> Any:
     if _GL_CONTEXT is None or size > _GL_SIZE:
         if _GL_CONTEXT is not None:
             _GL_CONTEXT.free()
-        _GL_SIZE = max(size, 256)
+        _GL_SIZE = max(size, 512)
         _GL_CONTEXT = mujoco.GLContext(_GL_SIZE, _GL_SIZE)
     _GL_CONTEXT.make_current()
     return _GL_CONTEXT
@@ -64,24 +64,44 @@ class MultiCameraRenderer:
         self._ctx = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_50.value)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._ctx)
 
-    def render(self, data: mujoco.MjData, camera: str | int, height: int, width: int,
-               out: np.ndarray | None = None) -> np.ndarray:
+    def render(self, data: mujoco.MjData, camera: str | int, height: int, width: int
+               ) -> np.ndarray:
         """Render ``camera`` to a (height, width, 3) uint8 image (top row first)."""
-        cam_id = camera if isinstance(camera, int) else mujoco.mj_name2id(
-            self.model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
-        if cam_id < 0:
-            raise KeyError(f"no camera named {camera!r}")
-        _gl_context(max(height, width)).make_current()
+        cam_id = camera
+        return self.render_many(data, [(cam_id, height, width)])[0]
+
+    def render_many(self, data: mujoco.MjData, views: list[tuple[str | int, int, int]]
+                    ) -> list[np.ndarray]:
+        """Render several (camera, height, width) views side by side, read back at once.
+
+        Software OpenGL rasterises lazily, so each read-back is a full pipeline flush; one read
+        for all cameras of an instant costs less than one per camera.
+        """
+        total_w, max_h = sum(v[2] for v in views), max(v[1] for v in views)
+        if total_w > self.model.vis.global_.offwidth or max_h > self.model.vis.global_.offheight:
+            raise ValueError(f"views need a {total_w}x{max_h} offscreen buffer; the model has "
+                             f"{self.model.vis.global_.offwidth}x"
+                             f"{self.model.vis.global_.offheight} (configure_fast_visuals)")
+        _gl_context(max(total_w, max_h)).make_current()
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._ctx)
-        self._camera.fixedcamid = cam_id
-        mujoco.mjv_updateScene(self.model, data, self._option, None, self._camera,
-                               mujoco.mjtCatBit.mjCAT_ALL.value, self._scene)
-        rect = mujoco.MjrRect(0, 0, width, height)
-        mujoco.mjr_render(rect, self._scene, self._ctx)
-        buf = np.empty((height, width, 3), dtype=np.uint8) if out is None else out
-        mujoco.mjr_readPixels(buf, None, rect, self._ctx)
+        x = 0
+        rects = []
+        for camera, height, width in views:
+            cam_id = camera if isinstance(camera, int) else mujoco.mj_name2id(
+                self.model, mujoco.mjtObj.mjOBJ_CAMERA, camera)
+            if cam_id < 0:
+                raise KeyError(f"no camera named {camera!r}")
+            self._camera.fixedcamid = cam_id
+            mujoco.mjv_updateScene(self.model, data, self._option, None, self._camera,
+                                   mujoco.mjtCatBit.mjCAT_ALL.value, self._scene)
+            rect = mujoco.MjrRect(x, 0, width, height)
+            mujoco.mjr_render(rect, self._scene, self._ctx)
+            rects.append((x, height, width))
+            x += width
+        buf = np.empty((max_h, total_w, 3), dtype=np.uint8)
+        mujoco.mjr_readPixels(buf, None, mujoco.MjrRect(0, 0, total_w, max_h), self._ctx)
         # OpenGL reads bottom row first.
-        return np.ascontiguousarray(buf[::-1])
+        return [np.ascontiguousarray(buf[:h, x0:x0 + w][::-1]) for x0, h, w in rects]
 
     def close(self) -> None:
         if self._ctx is not None:

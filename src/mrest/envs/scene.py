@@ -142,7 +142,7 @@ def variant_inertials() -> dict[int, tuple[float, np.ndarray, np.ndarray, np.nda
 
 
 def build_scene_spec(n_slots: int, third_person: CameraSpec, wrist_fovy: float,
-                     max_image: int, physics_hz: float, robot_visual: str = "hull"):
+                     max_image: tuple[int, int], physics_hz: float, robot_visual: str = "hull"):
     """The MjSpec of the whole scene (compiled once per environment)."""
     import mujoco
 
@@ -156,15 +156,20 @@ def build_scene_spec(n_slots: int, third_person: CameraSpec, wrist_fovy: float,
     _add_slots(spec, n_slots)
     lib.add_camera(spec.worldbody, "third_person", third_person)
     _add_wrist_camera(spec, "wrist", wrist_fovy)
-    configure_fast_visuals(spec, max_image)
+    configure_fast_visuals(spec, *max_image)
     return spec
 
 
 class TableTopScene:
-    """A compiled table-top scene whose objects are switched per episode without recompiling."""
+    """A compiled table-top scene whose objects are switched per episode without recompiling.
+
+    ``max_image`` is the (width, height) of the offscreen buffer: wide enough for every camera
+    of one instant side by side.
+    """
 
     def __init__(self, n_slots: int = 6, third_person: CameraSpec = lib.THIRD_PERSON_CAMERA,
-                 wrist_fovy: float = 70.0, max_image: int = 256, physics_hz: float = 750.0,
+                 wrist_fovy: float = 70.0, max_image: tuple[int, int] = (512, 256),
+                 physics_hz: float = 750.0,
                  robot_visual: str = "hull"):
         import mujoco
 

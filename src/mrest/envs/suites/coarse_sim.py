@@ -28,7 +28,9 @@ class CoarseSim:
 
     def __init__(self, cfg: CoarseConfig):
         self.cfg = cfg
-        max_image = max(*cfg.third_person_size, *cfg.wrist_size, cfg.render_size)
+        # Both cameras of an instant are rendered side by side into one buffer.
+        max_image = (max(cfg.third_person_size[1] + cfg.wrist_size[1], cfg.render_size),
+                     max(cfg.third_person_size[0], cfg.wrist_size[0], cfg.render_size))
         self.scene = TableTopScene(n_slots=1 + cfg.n_distractors[1], wrist_fovy=cfg.wrist_fovy,
                                    max_image=max_image, physics_hz=cfg.physics_hz,
                                    robot_visual=cfg.robot_visual)
@@ -41,13 +43,15 @@ class CoarseSim:
         self._lo = np.asarray(cfg.workspace_low, float)
         self._hi = np.asarray(cfg.workspace_high, float)
         self._renderer: MultiCameraRenderer | None = None
+        self._epoch = 0  # bumps whenever the state the derived quantities describe changes
+        self._frames: tuple[int, list[np.ndarray]] = (-1, [])
         blank_tp = np.zeros((*cfg.third_person_size, 3), np.uint8)
         blank_wr = np.zeros((*cfg.wrist_size, 3), np.uint8)
         self._readers = {
             "third_person_rgb": (lambda: blank_tp) if cfg.blank_cameras else (
-                lambda: self.render_camera("third_person", *cfg.third_person_size)),
+                lambda: self._camera_frames()[0]),
             "wrist_rgb": (lambda: blank_wr) if cfg.blank_cameras else (
-                lambda: self.render_camera("wrist", *cfg.wrist_size)),
+                lambda: self._camera_frames()[1]),
             "force_torque": lambda: compensated_wrench(self.model, self.data, self.h),
             "proprio": self._proprio,
         }
@@ -57,6 +61,7 @@ class CoarseSim:
     def start_episode(self, episode: CoarseEpisode) -> None:
         m, d, h = self.model, self.data, self.h
         self.scene.configure(list(episode.placements), dict(episode.receptacles))
+        self._epoch += 1
         d.qpos[h.arm_qpos] = Q_HOME
         d.qpos[h.finger_qpos] = FINGER_MAX
         mujoco.mj_forward(m, d)
@@ -80,9 +85,11 @@ class CoarseSim:
         d.ctrl[h.arm_act] = self.osc.torques(d, self.target, TCP_DOWN)
         d.ctrl[h.finger_act] = self.finger_target
         mujoco.mj_step2(m, d)
+        self._epoch += 1
 
     def refresh(self) -> None:
         mujoco.mj_forward(self.model, self.data)
+        self._epoch += 1
         self._finger_q[:] = self.data.qpos[self.h.finger_qpos]
 
     # ------------------------------------------------------------------ sensors
@@ -95,6 +102,16 @@ class CoarseSim:
         out[:3] = self.data.site_xpos[self.h.tcp_site]
         out[3] = self._finger_q.sum()
         return out
+
+    def _camera_frames(self) -> list[np.ndarray]:
+        """Both camera images of the current instant (rendered together once, then cached)."""
+        if self._frames[0] != self._epoch:
+            if self._renderer is None:
+                self._renderer = MultiCameraRenderer(self.model)
+            views = [("third_person", *self.cfg.third_person_size),
+                     ("wrist", *self.cfg.wrist_size)]
+            self._frames = (self._epoch, self._renderer.render_many(self.data, views))
+        return self._frames[1]
 
     def render_camera(self, camera: str, height: int, width: int) -> np.ndarray:
         if self._renderer is None:
