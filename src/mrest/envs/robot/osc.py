@@ -53,6 +53,13 @@ class OperationalSpaceController:
         self._kd_null = 2 * np.sqrt(cfg.kp_null)
         self._limits = np.asarray(TORQUE_LIMITS)
         self._eye6 = 1e-6 * np.eye(6)
+        self._lam_inv = np.zeros((6, 6))
+        self._y = np.zeros(6)
+        self._acc = np.zeros(6)
+        self._quat = np.zeros(4)
+        self._target_quat = np.array([1.0, 0.0, 0.0, 0.0])
+        self._rotvec = np.zeros(3)
+        self._last_rot: np.ndarray | None = None
 
     def torques(self, data, target_pos: np.ndarray, target_rot: np.ndarray) -> np.ndarray:
         """(7,) joint torques for TCP target position (3,) and rotation matrix (3, 3).
@@ -67,28 +74,36 @@ class OperationalSpaceController:
         mujoco.mj_jacSite(m, data, jac[:3], jac[3:], h.tcp_site)
         mujoco.mj_solveM(m, data, self._minv_jt, jac)  # rows: (M^-1 J^T)^T, (6, nv)
         J = jac[:, :7]  # (6, 7); the arm's dofs come first
-        minv_jt = self._minv_jt[:, :7].T  # (7, 6)
+        minv_jt = self._minv_jt[:, :7]  # (6, 7) = (M^-1 J^T)^T
         qvel = data.qvel[:7]
         v = J @ qvel  # (6,) TCP twist [linear; angular]
 
-        pos_err = np.clip(target_pos - data.site_xpos[h.tcp_site], -cfg.max_pos_error,
-                          cfg.max_pos_error)
-        R = data.site_xmat[h.tcp_site].reshape(3, 3)
-        T = target_rot
-        # 0.5 * sum_i R[:, i] x T[:, i], written out (np.cross is slow on tiny arrays).
-        rot_err = 0.5 * np.array([(R[1] * T[2] - R[2] * T[1]).sum(),
-                                  (R[2] * T[0] - R[0] * T[2]).sum(),
-                                  (R[0] * T[1] - R[1] * T[0]).sum()])
-        acc = np.concatenate([cfg.kp_pos * pos_err - self._kd_pos * v[:3],
-                              cfg.kp_rot * rot_err - self._kd_rot * v[3:]])
+        # Rotation error as a world-frame rotation vector (current -> target).
+        mujoco.mju_mat2Quat(self._quat, data.site_xmat[h.tcp_site])
+        if target_rot is not self._last_rot:
+            mujoco.mju_mat2Quat(self._target_quat, np.ascontiguousarray(target_rot).ravel())
+            self._last_rot = target_rot
+        mujoco.mju_subQuat(self._rotvec, self._target_quat, self._quat)  # in the TCP frame
+        rot_err = data.site_xmat[h.tcp_site].reshape(3, 3) @ self._rotvec
+        pos_err = target_pos - data.site_xpos[h.tcp_site]
+        lim = cfg.max_pos_error
+        acc = self._acc
+        acc[:3] = np.minimum(np.maximum(pos_err, -lim), lim) * cfg.kp_pos
+        acc[:3] -= self._kd_pos * v[:3]
+        acc[3:] = cfg.kp_rot * rot_err - self._kd_rot * v[3:]
 
-        lam = np.linalg.inv(J @ minv_jt + self._eye6)  # (6, 6) task-space inertia
-        tau_task = J.T @ (lam @ acc)
-        # Dynamically consistent null space: tau_null = (I - J^T J_bar^T) tau_posture.
+        # Null-space posture torque, then one solve with the task-space inertia:
+        # tau = J^T Lambda (acc - J M^-1 tau_p) + tau_p + bias, Lambda = (J M^-1 J^T)^-1.
         q = data.qpos[h.arm_qpos]
         self._vec[:7] = cfg.kp_null * (Q_HOME - q) - self._kd_null * qvel
         mujoco.mj_mulM(m, data, self._mvec, self._vec)
-        tau_posture = self._mvec[:7]
-        tau_null = tau_posture - J.T @ (lam @ (minv_jt.T @ tau_posture))
-        tau = tau_task + tau_null + data.qfrc_bias[:7]
-        return np.clip(tau, -self._limits, self._limits)
+        tau_p = self._mvec[:7]
+        lam_inv = self._lam_inv
+        np.matmul(J, minv_jt.T, out=lam_inv)
+        lam_inv += self._eye6
+        mujoco.mju_cholFactor(lam_inv, 0.0)
+        mujoco.mju_cholSolve(self._y, lam_inv, acc - minv_jt @ tau_p)
+        tau = J.T @ self._y
+        tau += tau_p
+        tau += data.qfrc_bias[:7]
+        return np.minimum(np.maximum(tau, -self._limits), self._limits)

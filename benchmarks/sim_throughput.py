@@ -1,0 +1,67 @@
+"""Real-time factor of MT-Coarse collection on one core (JSON).
+
+Runs scripted-expert episodes exactly as ``mrest collect`` records them (both cameras at 30 Hz,
+force-torque and proprioception at 250 Hz, cpu preset, every sample copied out), without the disk
+writes, pinned to one CPU with single-threaded software GL. Reports sim seconds per wall second
+(resets included) and, side by side in the same run, the same episodes with the cameras blanked
+(physics + control only), so the rendering share is visible. The load average is printed because
+the 2-core dev box is shared: a loaded machine gives lower figures.
+
+    nice -n 10 .venv/bin/python benchmarks/sim_throughput.py --episodes 6
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+os.environ.setdefault("LP_NUM_THREADS", "1")  # llvmpipe: one rasteriser thread on one core
+
+
+def _run(episodes: int, seed: int, **env_kwargs) -> dict:
+    import mrest.envs  # noqa: F401
+    from mrest.data.collect import record_episode
+    from mrest.envs.experts.evaluate import episode_seed
+    from mrest.envs.suites import make_env, make_expert
+
+    env = make_env("coarse", **env_kwargs)
+    expert = make_expert("coarse", env)
+    record_episode(env, expert, episode_seed(seed, 999), 999)  # warm-up: GL context, caches
+    sim_s, frames = 0.0, 0
+    t0 = time.perf_counter()
+    for i in range(episodes):
+        rec = record_episode(env, expert, episode_seed(seed, i), i)
+        sim_s += rec.t_end_ns / 1e9
+        frames += len(rec.times["third_person_rgb"]) + len(rec.times["wrist_rgb"])
+    wall = time.perf_counter() - t0
+    env.close()
+    return {"sim_s": sim_s, "wall_s": wall, "real_time_factor": sim_s / wall, "frames": frames}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--episodes", type=int, default=6)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--cpu", type=int, default=0, help="CPU to pin to")
+    args = p.parse_args()
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {args.cpu})
+    load0 = os.getloadavg()
+    full = _run(args.episodes, args.seed)
+    physics = _run(args.episodes, args.seed, blank_cameras=True)
+    render_ms = ((full["wall_s"] - physics["wall_s"]) / max(full["frames"], 1)) * 1e3
+    print(json.dumps({
+        "benchmark": "sim_throughput", "suite": "coarse", "preset": "cpu",
+        "episodes": args.episodes, "one_core": True,
+        "collection": full, "physics_and_control_only": physics,
+        "real_time_factor": full["real_time_factor"],
+        "render_ms_per_frame": render_ms,
+        "target_real_time_factor": 10.0,
+        "load_average_before": load0, "load_average_after": os.getloadavg(),
+    }, indent=1))
+
+
+if __name__ == "__main__":
+    main()
