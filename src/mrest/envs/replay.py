@@ -71,10 +71,21 @@ def trace_panel(t_ns: np.ndarray, ft: np.ndarray, width: int, height: int) -> np
     return panel
 
 
+def local_camera(ds) -> str:
+    """The first-person camera stream: ``wrist_rgb``, else the first other RGB stream
+    (e.g. MT-Dynamic's ``turret_rgb``)."""
+    if "wrist_rgb" in ds.streams:
+        return "wrist_rgb"
+    others = [n for n, s in ds.streams.items()
+              if str(s.kind) == "rgb" and n != "third_person_rgb"]
+    return others[0] if others else "wrist_rgb"
+
+
 def episode_frames(ds, episode: int):
     """Yield the composed video frames of ``episode`` of an open Dataset."""
+    local = local_camera(ds)
     tp_t = ds.times(episode, "third_person_rgb")
-    wr_t = ds.times(episode, "wrist_rgb")
+    wr_t = ds.times(episode, local)
     ft_t = ds.times(episode, "force_torque")
     ft = ds.read(episode, "force_torque") if len(ft_t) else np.zeros((0, 6), np.float32)
     from mrest.schedule import latest_at_or_before
@@ -84,7 +95,7 @@ def episode_frames(ds, episode: int):
     for i, t in enumerate(tp_t):
         tp = nearest_resize(ds.read(episode, "third_person_rgb", np.array([i]))[0], PANEL_H)
         j = int(latest_at_or_before(wr_t, int(t)))
-        wr_img = (ds.read(episode, "wrist_rgb", np.array([j]))[0] if j >= 0
+        wr_img = (ds.read(episode, local, np.array([j]))[0] if j >= 0
                   else np.zeros((PANEL_H, PANEL_H, 3), np.uint8))
         wr = nearest_resize(wr_img, PANEL_H)
         top = np.concatenate([tp, wr], axis=1)
@@ -110,7 +121,7 @@ def write_replay(path: str, episode: int, out: str, fps: float | None = None) ->
     ds = Dataset.open(path)
     if not 0 <= episode < len(ds):
         raise IndexError(f"episode {episode} out of range: the dataset has {len(ds)} episodes")
-    missing = {"third_person_rgb", "wrist_rgb", "force_torque"} - set(ds.streams)
+    missing = {"third_person_rgb", local_camera(ds), "force_torque"} - set(ds.streams)
     if missing:
         raise KeyError(f"the dataset lacks the streams {sorted(missing)}")
     rate = fps or ds.streams["third_person_rgb"].rate_hz

@@ -66,9 +66,10 @@ class BallbotConfig:
     """Force limit of each finger servo (N)."""
     ee_offset: float = 0.025
     """Distance from the wrist (palm plane) to the grasp point between the fingertips (m)."""
-    turret_pitch_deg: float = 28.0
-    """Downward pitch of the turret camera (degrees)."""
-    turret_fovy_deg: float = 60.0
+    turret_pitch_deg: float = 66.0
+    """Downward pitch of the turret camera (degrees): it sees the floor just ahead of the
+    robot, so blocks a metre away are above its view until the robot is close."""
+    turret_fovy_deg: float = 50.0
     """Vertical field of view of the turret camera (degrees)."""
 
 

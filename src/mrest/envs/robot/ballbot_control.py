@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
-import scipy.linalg
 
 from mrest.envs.robot.ballbot import BallbotConfig
 
@@ -28,18 +27,19 @@ FINGER_JOINTS = ("finger_l", "finger_r")
 class BalanceGains:
     """LQR weights of the balance controller (state: x, y, roll, pitch, then rates)."""
 
-    q_pos: float = 40.0
+    q_pos: float = 100.0
     """Weight on base position error (1/m^2)."""
     q_tilt: float = 400.0
     """Weight on torso lean (1/rad^2)."""
-    q_vel: float = 20.0
+    q_vel: float = 100.0
     """Weight on base velocity error (s^2/m^2)."""
     q_tilt_rate: float = 5.0
     """Weight on lean rate (s^2/rad^2)."""
     r_torque: float = 0.02
     """Weight on ball torque (1/(N m)^2)."""
-    max_pos_error: float = 0.15
-    """Position error is clipped to this (m), so a lagging base is not yanked."""
+    max_pos_error: float = 0.1
+    """The position reference is kept within this of the base (m), so a lagging base is not
+    yanked forward afterwards (anti-windup)."""
     max_accel: float = 1.5
     """Acceleration limit of the velocity reference (m/s^2)."""
 
@@ -60,6 +60,8 @@ def design_balance_lqr(model: mujoco.MjModel, data: mujoco.MjData,
     the rows and columns of the balance state; the arm servos are stiff enough to be treated
     as rigid for balancing.
     """
+    import scipy.linalg  # ~0.8 s to import; only needed when an env is built
+
     nv, nu = model.nv, model.nu
     a = np.zeros((2 * nv + model.na, 2 * nv + model.na))
     b = np.zeros((2 * nv + model.na, nu))
@@ -100,11 +102,20 @@ class BalanceController:
         self._dofs = dof_indices(self.model, BASE_JOINTS)
         self._drives = np.array([self.model.actuator("drive_x").id,
                                  self.model.actuator("drive_y").id])
+        self._torso = self.model.body("torso").id
+        self._ball = self.model.body("ball").id
 
     def reset(self, data: mujoco.MjData) -> None:
         self.ref_pos = data.qpos[self._qpos[:2]].copy()
         self.ref_vel = np.zeros(2)
         self.cmd_vel = np.zeros(2)
+
+    def com_lean(self, data: mujoco.MjData) -> np.ndarray:
+        """(2,) roll and pitch at which the body would be if its centre of mass were where it
+        is now; zero when the COM is above the ball. Balancing this instead of the torso angle
+        keeps the base from creeping when the arm moves the COM forward."""
+        d = data.subtree_com[self._torso] - data.xpos[self._ball]  # (3,) world
+        return np.array([np.arctan2(-d[1], d[2]), np.arctan2(d[0], d[2])])
 
     def control(self, data: mujoco.MjData, dt: float) -> None:
         step = self.gains.max_accel * dt
@@ -112,9 +123,13 @@ class BalanceController:
         self.ref_pos = self.ref_pos + self.ref_vel * dt
         q = data.qpos[self._qpos]
         v = data.qvel[self._dofs]
+        # Anti-windup: the reference never runs more than max_pos_error ahead of the robot,
+        # so a base that lags (it must lean before it can accelerate) does not overshoot later.
+        lim = self.gains.max_pos_error
+        self.ref_pos = q[:2] + np.clip(self.ref_pos - q[:2], -lim, lim)
         err = np.concatenate([q, v])
-        err[:2] = np.clip(q[:2] - self.ref_pos, -self.gains.max_pos_error,
-                          self.gains.max_pos_error)
+        err[:2] = q[:2] - self.ref_pos
+        err[2:4] = self.com_lean(data)
         err[4:6] = v[:2] - self.ref_vel
         data.ctrl[self._drives] = -self.gain @ err
 

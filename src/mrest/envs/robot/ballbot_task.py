@@ -85,6 +85,25 @@ class DynamicTaskConfig:
     """Balance controller weights."""
 
 
+THIRD_PERSON_POS = (-0.4, -1.75, 1.3)
+THIRD_PERSON_TARGET = (-0.45, 0.0, 0.45)
+"""The static camera looks across the robot's path at the table from the side."""
+
+
+def look_at_xyaxes(pos: tuple[float, ...], target: tuple[float, ...]) -> tuple[float, ...]:
+    """MJCF ``xyaxes`` of a camera at ``pos`` looking at ``target`` with world z up."""
+    fwd = np.asarray(target, dtype=float) - np.asarray(pos, dtype=float)
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(fwd, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    return (*right, *up)
+
+
+def _vec(v: tuple[float, ...]) -> str:
+    return " ".join(f"{x:.5f}" for x in v)
+
+
 def scene_xml(cfg: DynamicTaskConfig) -> str:
     """The full MJCF of the scene: floor, table, two blocks, the ballbot, two cameras."""
     robot = robot_xml(cfg.ball, cfg.start_nominal)
@@ -107,6 +126,7 @@ def scene_xml(cfg: DynamicTaskConfig) -> str:
         for x in (0.03, td - 0.03)
         for y in (-tw / 2 + 0.03, tw / 2 - 0.03)
     )
+    cam_axes = _vec(look_at_xyaxes(THIRD_PERSON_POS, THIRD_PERSON_TARGET))
     return f"""
 <mujoco model="mrest_dynamic">
   <compiler angle="radian" autolimits="true"/>
@@ -131,8 +151,8 @@ def scene_xml(cfg: DynamicTaskConfig) -> str:
             size="{td / 2} {tw / 2} 0.02" material="table" contype="1" conaffinity="3"/>
       {legs}
     </body>
-    <camera name="third_person" pos="-0.55 -1.9 1.35" xyaxes="0.96 -0.28 0 0.15 0.5 0.85"
-            fovy="55"/>{blocks}{robot["body"]}
+    <camera name="third_person" pos="{_vec(THIRD_PERSON_POS)}"
+            xyaxes="{cam_axes}" fovy="55"/>{blocks}{robot["body"]}
   </worldbody>
   <tendon>{robot["tendon"]}
   </tendon>

@@ -31,12 +31,14 @@ import gymnasium as gym
 import numpy as np
 
 from mrest.envs.base import MultiRateEnv, action_stream_spec
+from mrest.envs.experts.dynamic_eval import DynamicEnvExpert
 from mrest.envs.robot.ballbot_task import (
     COLOURS,
     BallbotPickSim,
     DynamicTaskConfig,
     draw_layout,
 )
+from mrest.envs.suites import SuiteInfo
 from mrest.streams import StageSpec, StreamKind, StreamSpec
 
 ENV_ID = "mrest/Dynamic-v0"
@@ -64,6 +66,9 @@ ACTION_LAYOUT: tuple[tuple[str, int], ...] = (
 """Task-space action, held until the next control tick; the balancing LQR and the arm's
 task-space controller turn it into ball torques and arm forces at every physics step."""
 ACTION_DIM = sum(w for _, w in ACTION_LAYOUT)
+
+PRESETS: dict[str, tuple[int, int]] = {"cpu": (96, 96), "paper": (224, 224)}
+"""Camera image size (H, W) of both cameras per preset."""
 
 SPLIT_COLOURS: dict[str, tuple[str, ...]] = {
     "train": ("red", "blue"),
@@ -120,17 +125,20 @@ class DynamicEnv(MultiRateEnv):
     suite_name = SUITE_NAME
     suite_version = "1"
 
-    def __init__(self, task: str = TASKS[0], split: str = "train",
+    def __init__(self, preset: str = "cpu", task: str = TASKS[0], split: str = "train",
                  render_mode: str | None = None, image_size: tuple[int, int] | None = None,
                  episode_s: float | None = None, config: DynamicEnvConfig | None = None):
+        if preset not in PRESETS:
+            raise ValueError(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")
         if task not in TASKS:
             raise ValueError(f"unknown MT-Dynamic task {task!r}; tasks: {', '.join(TASKS)}")
         if split not in SPLIT_COLOURS:
             raise ValueError(f"unknown split {split!r}; splits: {', '.join(SPLIT_COLOURS)}")
         cfg = config or DynamicEnvConfig()
         tcfg = cfg.task
-        if image_size is not None:
-            tcfg = replace(tcfg, image_size=(int(image_size[0]), int(image_size[1])))
+        if config is None or image_size is not None:
+            size = image_size or PRESETS[preset]
+            tcfg = replace(tcfg, image_size=(int(size[0]), int(size[1])))
         if episode_s is not None:
             tcfg = replace(tcfg, episode_s=float(episode_s))
         if split in SPLIT_BLOCK_HALF:
@@ -245,3 +253,22 @@ class DynamicEnv(MultiRateEnv):
 def _action_space(cfg: DynamicTaskConfig) -> gym.spaces.Box:
     hi = np.array([cfg.max_ee_speed] * 3 + [cfg.max_base_speed] * 2 + [1.0], dtype=np.float32)
     return gym.spaces.Box(-hi, hi, dtype=np.float32)
+
+
+
+def make_expert(env: DynamicEnv) -> DynamicEnvExpert:
+    """The suite's scripted expert (full-rate contact reaction)."""
+    return DynamicEnvExpert()
+
+
+SUITE = SuiteInfo(
+    name=SUITE_NAME,
+    env_entry="mrest.envs.suites.dynamic:DynamicEnv",
+    expert_entry="mrest.envs.suites.dynamic:make_expert",
+    stages_entry="mrest.envs.suites.dynamic:default_stages",
+    env_ids={ENV_ID: {}},
+    tasks=TASKS,
+    splits=tuple(SPLIT_COLOURS),
+    max_episode_steps=None,
+    description="ballbot mobile manipulator picking up a tall, light block on the move",
+)
