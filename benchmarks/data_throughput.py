@@ -83,7 +83,8 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=32)
     ap.add_argument("--cache-mb", type=float, default=256.0,
                     help="decoded-chunk cache of the sampler's Dataset")
-    ap.add_argument("--naive-max-seconds", type=float, default=20.0,
+    ap.add_argument("--repeats", type=int, default=3, help="interleaved runs; best is kept")
+    ap.add_argument("--naive-max-seconds", type=float, default=8.0,
                     help="stop the (slow) naive loop after this long; its rate is still exact")
     args = ap.parse_args()
     torch.set_num_threads(1)
@@ -96,18 +97,27 @@ def main() -> None:
         shuffled = [order[i:i + args.batch] for i in range(0, len(order), args.batch)]
 
         # Warm up imports and zarr's I/O thread pool so the first timed path is not penalised;
-        # every timed path then starts from a fresh Dataset (cold chunk cache).
+        # every timed path then starts from a fresh Dataset (cold chunk cache). The paths are
+        # interleaved and the best of ``--repeats`` kept, to damp load from other processes.
         run_sampler(path, shuffled[:2], args.cache_mb)
         run_naive(path, order[:20], args.naive_max_seconds)
-        t_g, n_g = run_sampler(path, grouped, args.cache_mb)
-        t_s, n_s = run_sampler(path, shuffled, args.cache_mb)
-        t_n, n_n = run_naive(path, order, args.naive_max_seconds)
+        best: dict[str, tuple[float, int]] = {}
+        for _ in range(args.repeats):
+            for key, fn in (("sampler_grouped", lambda: run_sampler(path, grouped, args.cache_mb)),
+                            ("sampler_shuffled",
+                             lambda: run_sampler(path, shuffled, args.cache_mb)),
+                            ("naive", lambda: run_naive(path, order, args.naive_max_seconds))):
+                t, n = fn()
+                if key not in best or n / t > best[key][1] / best[key][0]:
+                    best[key] = (t, n)
+        (t_g, n_g), (t_s, n_s), (t_n, n_n) = (best[k] for k in ("sampler_grouped",
+                                                                "sampler_shuffled", "naive"))
     rate = {"sampler_grouped": n_g / t_g, "sampler_shuffled": n_s / t_s, "naive": n_n / t_n}
     print(json.dumps({
         "benchmark": "data_throughput",
         "config": {"episodes": args.episodes, "seconds": args.seconds,
                    "image_hw": [args.hw, args.hw], "batch": args.batch,
-                   "cache_mb": args.cache_mb,
+                   "cache_mb": args.cache_mb, "repeats": args.repeats,
                    "stages": [s.to_dict() for s in stages()], "items": len(smp)},
         "samples_per_s": {k: round(v, 1) for k, v in rate.items()},
         "samples_timed": {"sampler_grouped": n_g, "sampler_shuffled": n_s, "naive": n_n},
