@@ -161,6 +161,8 @@ class MultiRateEnv(gym.Env):
         n_grid = int(math.ceil(self.episode_s * self.physics_hz)) + int(
             math.ceil(self.physics_hz / self.control_hz)) + 2
         self._grid_t = [int(t) for t in tick_time_ns(np.arange(n_grid), self.physics_hz)]
+        self._tick_t = [int(t) for t in tick_time_ns(np.arange(self.max_ticks + 2),
+                                                     self.control_hz)]
 
     # ------------------------------------------------------------------ subclass hooks
 
@@ -230,6 +232,8 @@ class MultiRateEnv(gym.Env):
     @property
     def time_ns(self) -> int:
         """Sim time of the next control tick (the tick the next action acts from)."""
+        if self._k < len(self._tick_t):
+            return self._tick_t[self._k]
         return int(tick_time_ns(self._k, self.control_hz))
 
     def _sample_due(self) -> None:

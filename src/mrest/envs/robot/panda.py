@@ -239,11 +239,12 @@ def compensated_wrench(model, data, h: PandaHandles) -> np.ndarray:
     raw_f = data.sensordata[h.force_adr:h.force_adr + 3]
     raw_t = data.sensordata[h.torque_adr:h.torque_adr + 3]
     rot = data.site_xmat[h.ft_site].reshape(3, 3)  # sensor frame -> world
-    mass = model.body_subtreemass[h.hand_body]
-    g = model.opt.gravity
-    arm = data.subtree_com[h.hand_body] - data.site_xpos[h.ft_site]
-    # The sensor measures the force the child exerts on the parent ... sign as MuJoCo reports:
-    # at rest, raw = R^T (-m g) for the force; torque about the site of the weight likewise.
-    grav_f = rot.T @ (-mass * g)
-    grav_t = rot.T @ np.cross(arm, -mass * g)
-    return np.concatenate([raw_f - grav_f, raw_t - grav_t]).astype(np.float32)
+    weight = model.body_subtreemass[h.hand_body] * model.opt.gravity  # (3,) world, N
+    a = data.subtree_com[h.hand_body] - data.site_xpos[h.ft_site]
+    # At rest in free space MuJoCo reports raw = R^T(-weight) and R^T(a x -weight); subtract.
+    moment = np.array([a[1] * weight[2] - a[2] * weight[1], a[2] * weight[0] - a[0] * weight[2],
+                       a[0] * weight[1] - a[1] * weight[0]])  # a x weight, without np.cross
+    out = np.empty(6, np.float32)
+    out[:3] = raw_f + rot.T @ weight
+    out[3:] = raw_t + rot.T @ moment
+    return out
