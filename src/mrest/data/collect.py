@@ -107,11 +107,14 @@ def record_episode(env: Any, expert: Any, seed: int, attempt: int) -> EpisodeRec
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_init(suite: str, split: str, env_kwargs: dict[str, Any]) -> None:
+def _worker_init(suite: str, split: str, env_kwargs: dict[str, Any],
+                 one_thread: bool = False) -> None:
+    if one_thread:  # K workers on K cores: no extra BLAS / software-GL raster threads each
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        os.environ.setdefault("LP_NUM_THREADS", "1")
     import mrest.envs  # noqa: F401  (MUJOCO_GL before mujoco)
     from mrest.envs.suites import make_env, make_expert
 
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
     env = make_env(suite, split=split, **env_kwargs)
     _WORKER.update(env=env, expert=make_expert(suite, env))
 
@@ -136,7 +139,8 @@ def _attempt_results(cfg: CollectConfig, first_attempt: int, max_attempts: int):
             _WORKER.pop("env").close()
         return
     ctx = mp.get_context("spawn")  # fresh GL contexts; no forked MuJoCo/OpenGL state
-    with ctx.Pool(cfg.workers, _worker_init, (cfg.suite, cfg.split, cfg.env_kwargs)) as pool:
+    with ctx.Pool(cfg.workers, _worker_init,
+                  (cfg.suite, cfg.split, cfg.env_kwargs, True)) as pool:
         pending: collections.deque = collections.deque()
         for a in attempts:
             pending.append(pool.apply_async(_worker_run, (a,)))
