@@ -262,3 +262,33 @@ def test_reads_match_numpy_reference_for_any_lengths_and_indices(lengths, data) 
             want[idx >= 0] = x[idx[idx >= 0]]
             np.testing.assert_array_equal(ds.read(i, "v", idx), want)
             assert ds.read(i, "im").shape == (0, 2, 2, 3)
+
+
+def test_reader_is_unaffected_by_a_concurrent_writer(tmp_path: Path) -> None:
+    path = tmp_path / "ds"
+    with DatasetWriter.create(path, SPECS, suite={}) as w:
+        first = _write_episode(w, 50, 2500, seed=0)
+        ds = Dataset.open(path)
+        ep = w.episode("in progress", "train", "t")
+        ep.add_many("ft", np.arange(3000), np.ones((3000, 6), np.float32))  # flushed chunks
+        assert len(Dataset.open(path)) == 1  # uncommitted work is invisible
+        ep.commit()
+        assert ds.read(0, "ft").tobytes() == first["ft"][1].tobytes()
+        assert len(ds) == 1 and len(Dataset.open(path)) == 2
+
+
+def test_recorder_misuse_and_open_or_create(tmp_path: Path) -> None:
+    path = tmp_path / "ds"
+    with pytest.raises(DatasetError, match="suite must be JSON"):
+        DatasetWriter.create(path, SPECS, suite={"f": object()})
+    with DatasetWriter.open_or_create(path, SPECS, suite={"v": 1}) as w:
+        ep = w.episode("a", "train", "t")
+        with pytest.raises(DatasetError, match="still being recorded"):
+            w.episode("b", "train", "t")
+        assert ep.commit() == 0
+        with pytest.raises(DatasetError, match="already committed"):
+            ep.add("ft", 0, np.zeros(6, np.float32))
+        with pytest.raises(DatasetError, match="JSON"):
+            w.episode("c", "train", "t", meta={"x": {1, 2}})
+    with DatasetWriter.open_or_create(path, SPECS, suite={"v": 2}) as w:
+        assert w.num_episodes == 1 and w.suite == {"v": 1}
