@@ -1,39 +1,251 @@
-"""``mrest quickstart``: the README's main job (collect, train, evaluate, report).
+"""``mrest quickstart``: the README's main job, end to end on MT-Coarse with the ``cpu`` preset.
 
-Each step runs when the part of mrest it needs exists; until then the command says which steps
-it ran and which are not built yet.
+Steps: (0) find the frozen VLM (local CLIP weights if present, else the offline ``mini``
+backend, built once into the cache on first use -- timed apart from the rest), (1) collect
+expert demonstrations into the multi-rate store, (2) train the MResT policy, (3) evaluate it on
+the train split (and, optionally, a held-out split) with every stage at its own rate on the
+virtual clock, (4) write a report. Re-running with the same ``--out`` reuses finished steps
+(a collected dataset of the right size, a finished training run); ``--fresh`` starts over.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import shutil
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+
+@dataclass
+class QuickstartConfig:
+    """What the quickstart runs; the defaults fit ~15 minutes on a 2-core CPU."""
+
+    out: str = "mrest-quickstart"
+    """Directory for every artifact (dataset, run, evaluation, report)."""
+    episodes: int = 60
+    """Expert demonstrations to collect (successful ones; failures are skipped)."""
+    workers: int = 2
+    """Worker processes for collection and evaluation."""
+    seed: int = 0
+    """Seed of collection, training and evaluation."""
+    preset: str = "cpu"
+    """Training preset."""
+    epochs: int | None = None
+    """Override of the preset's epochs (None = preset)."""
+    eval_episodes_per_task: int = 10
+    """Evaluation rollouts per task on the train split."""
+    heldout_split: str | None = "heldout-visual"
+    """Also evaluate on this held-out split (None = skip)."""
+    heldout_episodes_per_task: int = 4
+    """Rollouts per task on the held-out split."""
+    fresh: bool = False
+    """Delete ``out`` first instead of reusing finished steps."""
+    overrides: list[str] = field(default_factory=list)
+    """Extra training config overrides (``key=value``)."""
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("quickstart", help="collect, train, evaluate and report on MT-Coarse (cpu)")
-    p.add_argument("--out", default="mrest-quickstart", help="output directory")
+    d = QuickstartConfig()
+    p = sub.add_parser(
+        "quickstart", help="collect, train, evaluate and report on MT-Coarse (cpu preset)",
+        description="End to end on MT-Coarse: expert demonstrations, MResT training with a "
+                    "frozen VLM, multi-rate evaluation, report. Offline; ~15 min on 2 cores.")
+    p.add_argument("--out", default=d.out, help="output directory (default: %(default)s)")
+    p.add_argument("--episodes", type=int, default=d.episodes, help="demonstrations to collect")
+    p.add_argument("--workers", type=int, default=d.workers, help="worker processes")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--preset", default=d.preset, choices=("cpu", "paper"))
+    p.add_argument("--epochs", type=int, default=None, help="override the preset's epochs")
+    p.add_argument("--eval-episodes-per-task", type=int, default=d.eval_episodes_per_task)
+    p.add_argument("--heldout-split", default=d.heldout_split,
+                   help="held-out split to evaluate too ('none' to skip)")
+    p.add_argument("--heldout-episodes-per-task", type=int, default=d.heldout_episodes_per_task)
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+                   help="training config override (repeatable)")
+    p.add_argument("--fresh", action="store_true", help="delete --out first")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from mrest.schedule import IncrementalSchedule, schedule_episode
-    from mrest.streams import StageSpec
-
-    stages = [
-        StageSpec("slow", 5.0, ("third_person_rgb",)),
-        StageSpec("mid", 20.0, ("wrist_rgb",), ("slow",)),
-        StageSpec("fast", 75.0, ("force_torque", "proprio"), ("mid",)),
-    ]
-    print("mrest quickstart: only the foundation exists so far; the schedule rule runs, "
-          "collection / training / evaluation are not built yet.")
-    import numpy as np
-
-    times = {"third_person_rgb": np.arange(0, 10**9, 33_333_333),
-             "wrist_rgb": np.arange(0, 10**9, 33_333_333),
-             "force_torque": np.arange(0, 10**9, 4_000_000),
-             "proprio": np.arange(0, 10**9, 4_000_000)}
-    sched = schedule_episode(stages, times, 10**9)
-    inc = IncrementalSchedule(stages).run_until(10**9, times)
-    print(f"schedule over 1 s: {len(sched['fast'])} fast, {len(sched['mid'])} mid, "
-          f"{len(sched['slow'])} slow ticks; incremental face took {len(inc)} ticks")
+    heldout = None if str(args.heldout_split).lower() == "none" else args.heldout_split
+    cfg = QuickstartConfig(out=args.out, episodes=args.episodes, workers=args.workers,
+                           seed=args.seed, preset=args.preset, epochs=args.epochs,
+                           eval_episodes_per_task=args.eval_episodes_per_task,
+                           heldout_split=heldout,
+                           heldout_episodes_per_task=args.heldout_episodes_per_task,
+                           fresh=args.fresh, overrides=list(args.overrides))
+    summary = quickstart(cfg)
+    print_summary(summary)
     return 0
+
+
+def _say(msg: str) -> None:
+    print(f"[mrest quickstart] {msg}", flush=True)
+
+
+def _validate(cfg: QuickstartConfig) -> None:
+    from mrest.cli import UserError
+
+    for name in ("episodes", "workers", "eval_episodes_per_task", "heldout_episodes_per_task"):
+        if getattr(cfg, name) < 1:
+            raise UserError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
+
+
+def quickstart(cfg: QuickstartConfig) -> dict[str, Any]:
+    """Run every step; returns the summary that is also written to ``out/summary.json``."""
+    _validate(cfg)
+    out = Path(cfg.out)
+    if cfg.fresh and out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    timings: dict[str, float] = {}
+    summary: dict[str, Any] = {"config": asdict(cfg), "timings_s": timings}
+
+    t0 = time.perf_counter()
+    summary["vlm"] = step_vlm(cfg)
+    timings["vlm_setup"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    summary["data"] = step_collect(cfg, out / "data")
+    timings["collect"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    summary["train"] = step_train(cfg, out / "data", out / "run", summary["vlm"])
+    timings["train"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    ckpt = summary["train"]["checkpoint"]
+    summary["eval"] = {"train": step_eval(cfg, ckpt, "train", cfg.eval_episodes_per_task,
+                                          out / "eval" / "train", video=True)}
+    if cfg.heldout_split:
+        summary["eval"][cfg.heldout_split] = step_eval(
+            cfg, ckpt, cfg.heldout_split, cfg.heldout_episodes_per_task,
+            out / "eval" / cfg.heldout_split, video=False)
+    timings["eval"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    summary["report"] = step_report(out)
+    timings["report"] = time.perf_counter() - t0
+    # The one-time VLM build is reported apart from the main job, as the issue asks.
+    timings["total_excluding_vlm_build"] = time.perf_counter() - t_start - (
+        timings["vlm_setup"] if summary["vlm"]["action"] == "built" else 0.0)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
+    summary["summary_path"] = str(out / "summary.json")
+    return summary
+
+
+def step_vlm(cfg: QuickstartConfig) -> dict[str, Any]:
+    """Pick the frozen VLM the way training will (``vlm.backend=auto``) and make it available."""
+    from mrest.configs import VLMConfig, apply_overrides, preset
+    from mrest.models.factory import resolve_backend
+
+    vlm_cfg = apply_overrides(preset(cfg.preset), cfg.overrides).vlm if cfg.overrides \
+        else VLMConfig()
+    backend, kwargs = resolve_backend(vlm_cfg)
+    if backend == "mini" and not kwargs.get("path"):
+        from mrest.models.vlm.mini import ensure_mini_backbone
+
+        _say("no local CLIP weights found: using the offline pretrained `mini` VLM "
+             "(see README, 'Vision-language backbones', to use real CLIP)")
+        res = ensure_mini_backbone(progress=True)
+        _say(res.describe())
+        return {"backend": "mini", "pretrained": True, "path": str(res.path),
+                "action": res.action, "seconds": res.seconds}
+    _say(f"using VLM backend {backend!r} ({kwargs})")
+    return {"backend": backend, "pretrained": True, "path": str(kwargs.get("path", "")),
+            "action": "found", "seconds": 0.0, "kwargs": {k: str(v) for k, v in kwargs.items()}}
+
+
+def step_collect(cfg: QuickstartConfig, data_dir: Path) -> dict[str, Any]:
+    from mrest.data.collect import CollectConfig, collect
+    from mrest.data.store import Dataset
+
+    if data_dir.exists():
+        have = len(Dataset.open(data_dir).episodes)
+        if have >= cfg.episodes:
+            _say(f"step 1/4 collect: reusing {have} episodes in {data_dir}")
+            return {"path": str(data_dir), "episodes": have, "reused": True}
+        _say(f"step 1/4 collect: {data_dir} has {have} episodes; appending")
+    else:
+        _say(f"step 1/4 collect: {cfg.episodes} MT-Coarse expert demonstrations -> {data_dir}")
+        have = 0
+    res = collect(CollectConfig(suite="coarse", episodes=cfg.episodes - have, out=str(data_dir),
+                                split="train", workers=cfg.workers, seed=cfg.seed))
+    ds = Dataset.open(data_dir)
+    return {"path": str(data_dir), "episodes": len(ds.episodes), "reused": False,
+            "expert_success_rate": res["expert_success_rate"], "attempts": res["attempts"]}
+
+
+def step_train(cfg: QuickstartConfig, data_dir: Path, run_dir: Path,
+               vlm: dict[str, Any]) -> dict[str, Any]:
+    from mrest.configs import apply_overrides, preset
+    from mrest.train.loop import train
+
+    overrides = [f"train.seed={cfg.seed}", *cfg.overrides]
+    if cfg.epochs is not None:
+        overrides.append(f"train.epochs={cfg.epochs}")
+    if vlm["backend"] == "mini":
+        overrides += ["vlm.backend=mini", f"vlm.path={vlm['path']}"]
+    tcfg = apply_overrides(preset(cfg.preset), overrides)
+    _say(f"step 2/4 train: preset {cfg.preset!r}, {tcfg.train.epochs} epochs -> {run_dir} "
+         f"(re-running resumes from the last checkpoint)")
+    res = train(tcfg, data_dir, run_dir, resume=True, quiet=False, progress=True)
+    return {"run_dir": str(run_dir), "checkpoint": str(res.checkpoint),
+            "epochs": res.epochs_done, "steps": res.steps, "last_loss": res.last_loss,
+            "samples_per_s": res.samples_per_s}
+
+
+def step_eval(cfg: QuickstartConfig, checkpoint: str, split: str, episodes_per_task: int,
+              out_dir: Path, video: bool) -> dict[str, Any]:
+    from mrest.eval.evaluate import evaluate
+
+    _say(f"step 3/4 eval: {split} split, {episodes_per_task} rollouts per task, stages at "
+         f"their own rates on the virtual clock -> {out_dir}")
+    res = evaluate(checkpoint, "coarse", split=split, episodes_per_task=episodes_per_task,
+                   workers=cfg.workers, seed=cfg.seed, out_dir=out_dir, progress=True,
+                   video_episodes=(0,) if video else ())
+    doc = json.loads(Path(res.json_path).read_text())
+    return {"split": split, "success_mean": doc["success_mean"], "per_task": doc["per_task"],
+            "json": str(res.json_path), "markdown": str(res.md_path),
+            "videos": [str(v) for v in res.videos]}
+
+
+def step_report(out: Path) -> dict[str, Any]:
+    from mrest.eval.report import make_report
+
+    _say(f"step 4/4 report -> {out / 'report'}")
+    rep = make_report([out / "eval"], out / "report")
+    return {"markdown": str(out / "report" / "report.md"),
+            "plots": ", ".join(rep["plots"])}
+
+
+def print_summary(s: dict[str, Any]) -> None:
+    t = s["timings_s"]
+    vlm = s["vlm"]
+    rows = [
+        ("VLM backend", f"{vlm['backend']} (pretrained: {'yes' if vlm['pretrained'] else 'no'}"
+                        f", {vlm['action']}, {vlm['seconds']:.0f} s) {vlm['path']}"),
+        ("dataset", f"{s['data']['path']} ({s['data']['episodes']} episodes)"),
+        ("checkpoint", s["train"]["checkpoint"]),
+        ("tensorboard", f"{s['train']['run_dir']}"),
+    ]
+    for split, e in s["eval"].items():
+        rows.append((f"success ({split})", f"{100 * e['success_mean']:.1f}%  {e['json']}"))
+        rows.extend((f"  {task}", f"{100 * v['success']:.1f}% ({v['episodes']} episodes)")
+                    for task, v in e["per_task"].items())
+        rows.extend(("  video", v) for v in e["videos"])
+    rows += [(f"report {k}", v) for k, v in s["report"].items()]
+    rows += [("time vlm setup", f"{t['vlm_setup']:.0f} s"),
+             ("time collect", f"{t['collect']:.0f} s"), ("time train", f"{t['train']:.0f} s"),
+             ("time eval", f"{t['eval']:.0f} s"),
+             ("time total (excl. one-time VLM build)", f"{t['total_excluding_vlm_build']:.0f} s"),
+             ("summary", s.get("summary_path", ""))]
+    w = max(len(k) for k, _ in rows)
+    print("\n" + "=" * 78 + "\nmrest quickstart: done\n" + "-" * 78)
+    for k, v in rows:
+        print(f"{k:<{w}}  {v}")
+    print("=" * 78)
