@@ -146,3 +146,18 @@ def make_leftward_policy():
     with torch.no_grad():
         policy.fast_net[-1].bias[0] = -1.0
     return policy
+
+
+class NamedPolicyFactory:
+    """Picklable factory that names its method and training seed (as a checkpoint would)."""
+
+    def __init__(self, method: str, train_seed: int, leftward: float = 0.0):
+        self.method, self.train_seed, self.leftward = method, train_seed, leftward
+
+    def __call__(self):
+        import torch
+
+        policy = make_policy(self.train_seed)
+        with torch.no_grad():
+            policy.fast_net[-1].bias[0] -= self.leftward
+        return policy

@@ -53,13 +53,19 @@ def checkpoint_identity(path: Path) -> PolicyIdentity:
     weights = directory / POLICY_WEIGHTS
     if not weights.is_file():
         raise UserError(f"checkpoint {str(directory)!r}: weights file {POLICY_WEIGHTS} is missing")
+    return document_identity(str(path), sha256_file(weights), doc)
+
+
+def document_identity(path: str | None, weights_sha256: str | None, doc: dict[str, Any]
+                      ) -> PolicyIdentity:
+    """Identity from a checkpoint document: method, training seed, suite, streams."""
     seed = doc.get("config", {}).get("train", {}).get("seed")
     return PolicyIdentity(
-        path=str(path), weights_sha256=sha256_file(weights),
+        path=path, weights_sha256=weights_sha256,
         config_sha256=canonical_hash(doc.get("config", {})),
         method=str(doc.get("method") or doc.get("policy") or "mrest"),
         train_seed=None if seed is None else int(seed), suite=document_suite(doc),
-        streams=document_streams(doc, repr(str(path))))
+        streams=document_streams(doc, repr(path)))
 
 
 def load_checkpoint_policy(path: Path) -> StagedPolicy:

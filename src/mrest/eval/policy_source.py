@@ -89,5 +89,14 @@ def identify(source: PolicySource, policy: StagedPolicy | None = None) -> Policy
         return checkpoint_identity(Path(source))
     if policy is None:
         policy = load_policy(source)
-    name = getattr(source, "__qualname__", None) or type(policy).__name__
-    return PolicyIdentity(None, None, None, str(name), None, None, dict(policy.streams))
+    doc = getattr(policy, "checkpoint_document", None)
+    if isinstance(doc, dict):  # a live policy that came from a checkpoint
+        from mrest.eval.checkpoint_io import document_identity
+
+        return document_identity(None, None, doc)
+    # factories may name their method and seed (attributes), else the factory's name
+    name = (getattr(source, "method", None) or getattr(source, "__qualname__", None)
+            or type(policy).__name__)
+    seed = getattr(source, "train_seed", None)
+    return PolicyIdentity(None, None, None, str(name), None if seed is None else int(seed),
+                          None, dict(policy.streams))

@@ -156,7 +156,7 @@ def plot_success(records: Sequence[EvalRecord], path: Path) -> Path:
 
     cells, methods, cols = table(records)
     suites = sorted({s for s, _ in cols})
-    fig, axes = plt.subplots(1, len(suites), figsize=(1.2 + 2.6 * len(suites), 3.2),
+    fig, axes = plt.subplots(1, len(suites), figsize=(1.6 + 2.8 * len(suites), 3.6),
                              squeeze=False, sharey=True)
     width = 0.8 / max(len(methods), 1)
     for ax, suite in zip(axes[0], suites, strict=True):
@@ -172,14 +172,17 @@ def plot_success(records: Sequence[EvalRecord], path: Path) -> Path:
                        label=m if si == 0 else None)
                 ax.scatter([x] * len(c.values), [100 * v for v in c.values], s=8,
                            color="black", zorder=3)
-        ax.set_xticks(range(len(splits)), splits, fontsize=7)
+        ax.set_xticks(range(len(splits)), [sp.replace("heldout-", "held-out\n")
+                                            for sp in splits], fontsize=7)
         ax.set_title(suite, fontsize=9)
         ax.set_ylim(0, 105)
     axes[0][0].set_ylabel("success (%)")
     handles, labels = axes[0][0].get_legend_handles_labels()
-    if handles:
-        fig.legend(handles, labels, fontsize=7, loc="upper right", frameon=False)
-    fig.tight_layout(rect=(0, 0, 0.85 if len(methods) > 1 else 1, 1))
+    fig.legend(handles, labels, fontsize=7, loc="lower center", ncol=min(len(methods), 4),
+               frameon=False)
+    fig.suptitle("success: bar = mean over training seeds, whisker = std, dot = one seed",
+                 fontsize=8)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path

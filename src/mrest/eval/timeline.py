@@ -87,4 +87,4 @@ def draw_timeline(ax_ticks: Any, ax_stale: Any, tl: Timeline, fontsize: int = 6)
     ax_stale.tick_params(labelsize=fontsize)
     if tl.action_staleness_ns:
         ax_stale.legend(fontsize=fontsize - 1, loc="upper right", ncol=2, frameon=False)
-    ax_stale.set_xlim(0.0, end_s)
+    ax_stale.set_xlim(-0.01 * end_s, 1.01 * end_s)  # ticks at t = 0 stay visible

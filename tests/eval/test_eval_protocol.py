@@ -1,0 +1,45 @@
+"""The paper's protocol during training: evaluate every N epochs, report mean of the k best."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+from reach_env import SUITE, make_policy
+
+from mrest.eval.protocol import TrainingEvalConfig, TrainingEvalProtocol
+
+
+def test_evaluates_every_n_epochs_and_summarises_the_best_k(tmp_path):
+    cfg = TrainingEvalConfig(every_epochs=2, episodes_per_task=2, best_k=2)
+    protocol = TrainingEvalProtocol(SUITE, cfg, out_dir=tmp_path)
+    policy = make_policy().train()
+    ran = []
+    for epoch in range(1, 6):
+        with torch.no_grad():  # stands in for an epoch of training: the policy changes
+            policy.fast_net[-1].bias[0] = -0.5 * epoch
+        ev = protocol.maybe_evaluate(epoch, policy, final=epoch == 5)
+        ran.append(ev is not None)
+        assert policy.training  # restored after the rollouts
+    assert ran == [False, True, False, True, True]
+    s = protocol.summary()
+    values = [e["success_mean"] for e in s["evaluations"]]
+    assert [e["epoch"] for e in s["evaluations"]] == [2, 4, 5]
+    assert len(set(values)) > 1  # the policy changed, so did its success
+    assert s["best_k_mean"] == pytest.approx(sum(sorted(values)[-2:]) / 2)
+    assert sorted(s["best_epochs"]) == sorted(
+        e["epoch"] for e in sorted(s["evaluations"], key=lambda e: -e["success_mean"])[:2])
+    on_disk = json.loads((tmp_path / "protocol.json").read_text())
+    assert on_disk["best_k_mean"] == s["best_k_mean"]
+    tagged = json.loads((tmp_path / "epoch004" / "eval.json").read_text())
+    assert tagged["tags"] == {"protocol_epoch": 4} and tagged["split"] == "train"
+
+
+def test_defaults_follow_the_paper():
+    cfg = TrainingEvalConfig()
+    assert (cfg.every_epochs, cfg.episodes_per_task, cfg.best_k, cfg.split) == (4, 20, 5,
+                                                                                 "train")
+    protocol = TrainingEvalProtocol(SUITE)
+    assert [e for e in range(1, 13) if protocol.due(e)] == [4, 8, 12]
+    assert protocol.summary()["best_k_mean"] is None
