@@ -4,8 +4,9 @@ Runs scripted-expert episodes exactly as ``mrest collect`` records them (both ca
 force-torque and proprioception at 250 Hz, cpu preset, every sample copied out), without the disk
 writes, pinned to one CPU with single-threaded software GL. Reports sim seconds per wall second
 (resets included) and, side by side in the same run, the same episodes with the cameras blanked
-(physics + control only), so the rendering share is visible. The load average is printed because
-the 2-core dev box is shared: a loaded machine gives lower figures.
+(physics + control only), so the rendering share is visible. Both wall-clock and CPU-time real-time
+factors are reported, with the load average: the 2-core dev box is shared, and under load the
+wall-clock figure mostly measures waiting for a core.
 
     nice -n 10 .venv/bin/python benchmarks/sim_throughput.py --episodes 6
 """
@@ -30,14 +31,17 @@ def _run(episodes: int, seed: int, **env_kwargs) -> dict:
     expert = make_expert("coarse", env)
     record_episode(env, expert, episode_seed(seed, 999), 999)  # warm-up: GL context, caches
     sim_s, frames = 0.0, 0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in range(episodes):
         rec = record_episode(env, expert, episode_seed(seed, i), i)
         sim_s += rec.t_end_ns / 1e9
         frames += len(rec.times["third_person_rgb"]) + len(rec.times["wrist_rgb"])
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     env.close()
-    return {"sim_s": sim_s, "wall_s": wall, "real_time_factor": sim_s / wall, "frames": frames}
+    # CPU time (all threads of this process) is what one core spends; on a shared, overloaded
+    # box it is far steadier than wall time, which also counts waiting for a core.
+    return {"sim_s": sim_s, "wall_s": wall, "cpu_s": cpu, "real_time_factor": sim_s / wall,
+            "real_time_factor_cpu": sim_s / cpu, "frames": frames}
 
 
 def main() -> None:
@@ -51,13 +55,14 @@ def main() -> None:
     load0 = os.getloadavg()
     full = _run(args.episodes, args.seed)
     physics = _run(args.episodes, args.seed, blank_cameras=True)
-    render_ms = ((full["wall_s"] - physics["wall_s"]) / max(full["frames"], 1)) * 1e3
+    render_ms = ((full["cpu_s"] - physics["cpu_s"]) / max(full["frames"], 1)) * 1e3
     print(json.dumps({
         "benchmark": "sim_throughput", "suite": "coarse", "preset": "cpu",
         "episodes": args.episodes, "one_core": True,
         "collection": full, "physics_and_control_only": physics,
         "real_time_factor": full["real_time_factor"],
-        "render_ms_per_frame": render_ms,
+        "real_time_factor_cpu": full["real_time_factor_cpu"],
+        "render_cpu_ms_per_frame": render_ms,
         "target_real_time_factor": 10.0,
         "load_average_before": load0, "load_average_after": os.getloadavg(),
     }, indent=1))

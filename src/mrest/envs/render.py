@@ -23,10 +23,20 @@ _GL_CONTEXT: Any = None
 _GL_SIZE = 0
 
 
-def configure_fast_visuals(spec: mujoco.MjSpec, width: int, height: int | None = None) -> None:
-    """Turn off the expensive visual features of ``spec`` and size its offscreen buffer."""
+def configure_fast_visuals(spec: mujoco.MjSpec, width: int, height: int | None = None,
+                           low_poly: bool = False) -> None:
+    """Turn off the expensive visual features of ``spec`` and size its offscreen buffer.
+
+    ``low_poly`` also tessellates primitives coarsely (16 slices, 3 stacks, 1 quad per box face
+    instead of 28 / 16 / 4): software GL spends most of a small frame transforming vertices,
+    so this cuts a table-top frame ~4x, at no visible cost below ~128 px.
+    """
     spec.visual.quality.offsamples = 0
     spec.visual.quality.shadowsize = 0
+    if low_poly:
+        spec.visual.quality.numslices = 16
+        spec.visual.quality.numstacks = 3
+        spec.visual.quality.numquads = 1
     spec.visual.global_.offwidth = max(int(width), 64)
     spec.visual.global_.offheight = max(int(height or width), 64)
     for light in spec.lights:

@@ -142,7 +142,8 @@ def variant_inertials() -> dict[int, tuple[float, np.ndarray, np.ndarray, np.nda
 
 
 def build_scene_spec(n_slots: int, third_person: CameraSpec, wrist_fovy: float,
-                     max_image: tuple[int, int], physics_hz: float, robot_visual: str = "hull"):
+                     max_image: tuple[int, int], physics_hz: float, robot_visual: str = "hull",
+                     low_poly: bool = True):
     """The MjSpec of the whole scene (compiled once per environment)."""
     import mujoco
 
@@ -156,7 +157,7 @@ def build_scene_spec(n_slots: int, third_person: CameraSpec, wrist_fovy: float,
     _add_slots(spec, n_slots)
     lib.add_camera(spec.worldbody, "third_person", third_person)
     _add_wrist_camera(spec, "wrist", wrist_fovy)
-    configure_fast_visuals(spec, *max_image)
+    configure_fast_visuals(spec, *max_image, low_poly=low_poly)
     return spec
 
 
@@ -170,12 +171,12 @@ class TableTopScene:
     def __init__(self, n_slots: int = 6, third_person: CameraSpec = lib.THIRD_PERSON_CAMERA,
                  wrist_fovy: float = 70.0, max_image: tuple[int, int] = (512, 256),
                  physics_hz: float = 750.0,
-                 robot_visual: str = "hull"):
+                 robot_visual: str = "hull", low_poly: bool = True):
         import mujoco
 
         self.n_slots = n_slots
         self.spec = build_scene_spec(n_slots, third_person, wrist_fovy, max_image, physics_hz,
-                                     robot_visual)
+                                     robot_visual, low_poly)
         self.model = self.spec.compile()
         self.data = mujoco.MjData(self.model)
         m = self.model

@@ -86,6 +86,8 @@ class CoarseConfig:
     """Vertical field of view of the wrist camera (degrees)."""
     robot_visual: str = "hull"
     """``hull`` (fast convex hulls) or ``mesh`` (detailed meshes, slow on software GL)."""
+    low_poly: bool = True
+    """Coarse tessellation of primitives (4x cheaper frames on software GL; see render.py)."""
     render_size: int = 224
     """Size of ``render()`` frames (third-person camera)."""
     terminate_on_success: bool = True
@@ -101,7 +103,7 @@ class CoarseConfig:
 PRESETS: dict[str, CoarseConfig] = {
     "cpu": CoarseConfig(),
     "paper": CoarseConfig(preset="paper", third_person_size=(224, 224), wrist_size=(224, 224),
-                          robot_visual="mesh"),
+                          robot_visual="mesh", low_poly=False),
 }
 
 

@@ -33,7 +33,7 @@ class CoarseSim:
                      max(cfg.third_person_size[0], cfg.wrist_size[0], cfg.render_size))
         self.scene = TableTopScene(n_slots=1 + cfg.n_distractors[1], wrist_fovy=cfg.wrist_fovy,
                                    max_image=max_image, physics_hz=cfg.physics_hz,
-                                   robot_visual=cfg.robot_visual)
+                                   robot_visual=cfg.robot_visual, low_poly=cfg.low_poly)
         self.model, self.data = self.scene.model, self.scene.data
         self.h = PandaHandles.from_model(self.model)
         self.osc = OperationalSpaceController(self.model, self.h, cfg.osc)
