@@ -20,7 +20,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=int, default=None, help="override the preset's steps")
     p.add_argument("--n-train", type=int, default=None, help="override training scenes")
     p.add_argument("--seed", type=int, default=None, help="override the seed")
-    p.add_argument("--threads", type=int, default=None, help="torch threads (default 2)")
+    p.add_argument("--threads", type=int, default=None,
+                   help="torch threads (default: auto, the idle cores)")
     p.add_argument("--force", action="store_true", help="overwrite a non-empty --out")
     p.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     p.set_defaults(func=run)
@@ -64,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
                                    ("seed", args.seed), ("threads", args.threads))
                  if v is not None}
     for k, v in overrides.items():
-        if v < (0 if k == "seed" else 1):
+        if v < (0 if k in ("seed", "threads") else 1):
             raise UserError(f"--{k.replace('_', '-')} must be positive, got {v}")
     cfg = pretrain_preset(args.preset, **overrides)
     if args.out is None:

@@ -38,8 +38,9 @@ class PretrainConfig:
     """Weight of each region-level term (grounding and object contrast)."""
     seed: int = 0
     """Seed of corpus, initialisation and batch order."""
-    threads: int = 2
-    """torch intra-op threads."""
+    threads: int = 0
+    """torch intra-op threads; 0 = auto: the idle cores (at least 1). On a shared, overloaded
+    box one thread is ~3x faster than two, which spin waiting for each other."""
 
     def to_json(self) -> dict:
         d = asdict(self)

@@ -195,6 +195,15 @@ def train(model: MiniVLM, cfg: PretrainConfig, corpus: Corpus, bank: TextBank,
     return history
 
 
+def auto_threads(requested: int) -> int:
+    """``requested`` if positive, else the number of idle cores by the 1-minute load (>= 1)."""
+    if requested > 0:
+        return requested
+    cpus = os.cpu_count() or 1
+    idle = cpus - os.getloadavg()[0]
+    return max(1, min(cpus, int(idle + 0.5)))
+
+
 def _machine() -> dict:
     load = os.getloadavg()
     return {"platform": platform.platform(), "cpus": os.cpu_count(),
@@ -208,7 +217,7 @@ def pretrain_mini(cfg: PretrainConfig, out_dir: str | Path, progress: bool = Tru
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     machine_start = _machine()
-    torch.set_num_threads(cfg.threads)
+    torch.set_num_threads(auto_threads(cfg.threads))
     torch.manual_seed(cfg.seed)
     grid = cfg.tower.grid
 

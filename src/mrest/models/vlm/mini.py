@@ -168,11 +168,25 @@ def _is_build(path: Path) -> bool:
     return (path / CONFIG_FILE).exists() and (path / WEIGHTS_FILE).exists()
 
 
+def _recipe_hash_of(path: Path) -> str | None:
+    try:
+        return json.loads((path / CONFIG_FILE).read_text())["pretrain"]["recipe_hash"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
 def ensure_mini_backbone(preset: str = "default", build_if_missing: bool = True,
                          progress: bool = True) -> EnsureResult:
-    """Find the default mini build (package, then cache) or build it into the cache once."""
+    """Find the default mini build (package, then cache) or build it into the cache once.
+
+    The packaged build is used only while it matches the current recipe of ``preset`` (a
+    recipe change makes it stale, and the cache path then holds the rebuilt one).
+    """
+    from mrest.pretrain.config import pretrain_preset
+
     t0 = time.perf_counter()
-    if preset == "default" and _is_build(PACKAGED_DIR):
+    recipe = pretrain_preset(preset).recipe_hash()
+    if _is_build(PACKAGED_DIR) and _recipe_hash_of(PACKAGED_DIR) == recipe:
         return EnsureResult(PACKAGED_DIR, "packaged", time.perf_counter() - t0)
     target = default_build_dir(preset)
     if _is_build(target):
@@ -181,11 +195,16 @@ def ensure_mini_backbone(preset: str = "default", build_if_missing: bool = True,
         raise FileNotFoundError(f"no mini VLM build at {target}; run `mrest pretrain-vlm`")
     import shutil
 
-    from mrest.pretrain.config import pretrain_preset
     from mrest.pretrain.pipeline import pretrain_mini
 
     # Build into a private directory and rename: a crash never leaves a half-written build.
     tmp = target.with_name(target.name + f".tmp{os.getpid()}")
+    if progress:
+        import sys
+
+        print(f"mini VLM: no build found; pretraining it once into {target} "
+              f"(preset {preset!r}; the default takes a few minutes on 2 CPU cores)",
+              file=sys.stderr, flush=True)
     try:
         pretrain_mini(pretrain_preset(preset), tmp, progress=progress)
         if _is_build(target):  # another process finished first; keep its build
