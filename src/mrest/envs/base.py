@@ -90,6 +90,7 @@ class _StreamBuffer:
         self.n = 0
         self.next_j = 0  # index of the next nominal sample time
         self.next_t = 0  # its time (cached: tick_time_ns is exact but slow-ish)
+        self._nominal: list[int] = [0]
 
     def restart(self) -> None:
         self.clear()
@@ -100,7 +101,10 @@ class _StreamBuffer:
         the physics grid)."""
         while self.next_t <= t_ns:
             self.next_j += 1
-            self.next_t = int(tick_time_ns(self.next_j, self.spec.rate_hz))
+            if self.next_j >= len(self._nominal):
+                self._nominal = [int(t) for t in tick_time_ns(
+                    np.arange(2 * len(self._nominal) + 16), self.spec.rate_hz)]
+            self.next_t = self._nominal[self.next_j]
 
     def clear(self) -> None:
         self.data[: self.n] = 0

@@ -83,6 +83,7 @@ def _add_receptacles(spec) -> None:
 
 
 def _add_slots(spec, n_slots: int) -> None:
+    import mujoco
     for color, texture in itertools.product(lib.PALETTE, lib.TEXTURES):
         lib.add_object_materials(spec, ObjectSpec("block", color, "medium", texture))
     for i in range(n_slots):
@@ -93,6 +94,9 @@ def _add_slots(spec, n_slots: int) -> None:
         # Unused slots float parked under the table; declaring gravcomp at compile time is what
         # makes MuJoCo evaluate it at all (it skips gravcomp when no body had it).
         body.gravcomp = 1.0
+        # Objects start asleep, resting exactly on the table: no settling transient, and MuJoCo
+        # skips them until something awake touches them (5x cheaper steps while they rest).
+        body.sleep = mujoco.mjtSleepPolicy.mjSLEEP_INIT
         for v, (cat, size) in enumerate(VARIANTS):
             lib.add_object_geoms(body, spec, ObjectSpec(cat, "red", size),
                                  contact=_contact_defaults(), prefix=f"v{v}")
@@ -240,7 +244,7 @@ class TableTopScene:
             m.body_ipos[b], m.body_iquat[b] = ipos, iquat
             m.body_gravcomp[b] = 0.0
             x, y, yaw = p.pose
-            poses[i] = [x, y, lib.TABLE_TOP_Z + 0.0005, np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
+            poses[i] = [x, y, lib.TABLE_TOP_Z, np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
         for r, (x, y) in receptacles.items():
             m.body_pos[self.receptacle_body[r]] = [x, y, lib.TABLE_TOP_Z]
         self.active = list(placements)

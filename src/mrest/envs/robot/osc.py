@@ -41,7 +41,8 @@ class OperationalSpaceController:
 
     def __init__(self, model, handles: PandaHandles, cfg: OSCConfig = OSCConfig()):
         self.model, self.h, self.cfg = model, handles, cfg
-        if not np.array_equal(handles.arm_dof, np.arange(7)):
+        if not (np.array_equal(handles.arm_dof, np.arange(7))
+                and np.array_equal(handles.arm_qpos, np.arange(7))):
             raise ValueError("the Panda must be the first tree of the model (arm dofs 0..6)")
         nv = model.nv
         self._jac = np.zeros((6, nv))
@@ -94,7 +95,7 @@ class OperationalSpaceController:
 
         # Null-space posture torque, then one solve with the task-space inertia:
         # tau = J^T Lambda (acc - J M^-1 tau_p) + tau_p + bias, Lambda = (J M^-1 J^T)^-1.
-        q = data.qpos[h.arm_qpos]
+        q = data.qpos[:7]  # arm joints are hinges at qpos 0..6 (checked in __init__)
         self._vec[:7] = cfg.kp_null * (Q_HOME - q) - self._kd_null * qvel
         mujoco.mj_mulM(m, data, self._mvec, self._vec)
         tau_p = self._mvec[:7]

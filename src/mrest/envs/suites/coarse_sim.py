@@ -45,6 +45,11 @@ class CoarseSim:
         self._renderer: MultiCameraRenderer | None = None
         self._epoch = 0  # bumps whenever the state the derived quantities describe changes
         self._frames: tuple[int, list[np.ndarray]] = (-1, [])
+        # Contiguous index ranges (the Panda is the model's first tree): slices beat fancy
+        # indexing in a loop that runs 750 times per simulated second.
+        self._arm_act = _as_slice(self.h.arm_act)
+        self._finger_act = _as_slice(self.h.finger_act)
+        self._finger_qpos = _as_slice(self.h.finger_qpos)
         blank_tp = np.zeros((*cfg.third_person_size, 3), np.uint8)
         blank_wr = np.zeros((*cfg.wrist_size, 3), np.uint8)
         self._readers = {
@@ -78,19 +83,19 @@ class CoarseSim:
         self.finger_target = FINGER_MAX * (1.0 - float(np.clip(action[3], -1, 1))) / 2.0
 
     def physics_step(self, fresh: bool) -> None:
-        m, d, h = self.model, self.data, self.h
+        m, d = self.model, self.data
         if not fresh:
             mujoco.mj_step1(m, d)
-        self._finger_q[:] = d.qpos[h.finger_qpos]
-        d.ctrl[h.arm_act] = self.osc.torques(d, self.target, TCP_DOWN)
-        d.ctrl[h.finger_act] = self.finger_target
+        self._finger_q[:] = d.qpos[self._finger_qpos]
+        d.ctrl[self._arm_act] = self.osc.torques(d, self.target, TCP_DOWN)
+        d.ctrl[self._finger_act] = self.finger_target
         mujoco.mj_step2(m, d)
         self._epoch += 1
 
     def refresh(self) -> None:
         mujoco.mj_forward(self.model, self.data)
         self._epoch += 1
-        self._finger_q[:] = self.data.qpos[self.h.finger_qpos]
+        self._finger_q[:] = self.data.qpos[self._finger_qpos]
 
     # ------------------------------------------------------------------ sensors
 
@@ -143,3 +148,11 @@ class CoarseSim:
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
+    """``idx`` as a slice when it is a contiguous ascending range, else unchanged."""
+    idx = np.asarray(idx)
+    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx
