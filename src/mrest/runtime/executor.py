@@ -22,6 +22,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+import numpy as np
 import torch
 
 from mrest.policy_api import StagedPolicy
@@ -52,6 +53,9 @@ class ExecutorConfig:
     """Streams whose staleness trips the watchdog; default every stream a stage reads."""
     status_interval_s: float = 0.5
     """How often the status callback is called."""
+    warmup_ticks: int = 2
+    """Untimed ticks of every stage on zero samples before the clock starts (the first forward
+    passes allocate and pick kernels, and can take many times a normal tick)."""
 
 
 @dataclass
@@ -143,6 +147,18 @@ class Executor:
 
     # ---------------------------------------------------------------- run
 
+    def warmup(self) -> None:
+        """Run every stage a few times on zero samples, outside the real-time run."""
+        p = self.stepper
+        scratch = PolicyStepper(p.policy, {n: b.spec for n, b in p.streams.items()},
+                                self.stages, p.instruction)
+        for name, buf in scratch.streams.items():
+            scratch.observe(name, 0, np.zeros(buf.spec.shape, buf.spec.dtype))
+        for k in range(self.config.warmup_ticks):
+            for st in self.stages:
+                scratch.run_tick(st.name, k)
+        p.policy.reset()
+
     def request_stop(self) -> None:
         self._stop.set()
 
@@ -151,6 +167,9 @@ class Executor:
         old_switch = sys.getswitchinterval()
         sys.setswitchinterval(self.config.gil_switch_interval_s)
         interrupted = False
+        torch.set_num_threads(self.config.intra_op_threads)
+        self.robot.prepare()
+        self.warmup()
         self.clock.restart()
         self.robot.start(self.clock, self.stepper.observe)
         self._threads = [threading.Thread(target=self._stage_loop, args=(s,),

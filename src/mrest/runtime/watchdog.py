@@ -24,8 +24,8 @@ class WatchdogConfig:
     check_hz: float = 500.0
     """How often the executor's watchdog thread checks the streams."""
     startup_grace_s: float = 0.5
-    """Time after the start during which a stream that has not yet published is not stale
-    (a robot's first camera frame can take a moment)."""
+    """Stream staleness is not checked for this long after the start (a robot's first camera
+    frame and the first forward passes can take a moment)."""
 
 
 @dataclass(frozen=True)
@@ -70,6 +70,8 @@ class Watchdog:
     def check_streams(self, now_ns: int) -> Trip | None:
         """Trip if a required stream's newest sample is older than its limit at ``now_ns``."""
         grace_end = self.start_ns + round(self.config.startup_grace_s * 1e9)
+        if now_ns <= grace_end:
+            return None
         for s in self.required:
             last = self.buffers[s].latest_time_ns()
             limit = self.stale_limit_ns(s)

@@ -62,6 +62,10 @@ class Robot(abc.ABC):
     stream_specs: dict[str, StreamSpec]
     """Streams it publishes, with nominal rates."""
 
+    def prepare(self) -> None:
+        """Slow setup (build a simulation, connect) before the run's clock starts; optional."""
+        return None
+
     @abc.abstractmethod
     def start(self, clock: Clock, sink: SampleSink) -> None:
         """Start publishing samples (capture times on ``clock``) from the robot's own thread."""
