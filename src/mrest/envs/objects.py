@@ -72,6 +72,10 @@ CATEGORIES: tuple[str, ...] = ("block", "cup", "mug", "shoe", "bottle")
 TRAIN_CATEGORIES: tuple[str, ...] = ("block", "cup", "mug", "shoe")
 HELDOUT_CATEGORIES: tuple[str, ...] = ("bottle",)
 
+PALM_CLEARANCE = 0.066
+"""Grasp points lie at least this far below an object's top: the Panda's palm is ~8 cm above
+the point between its finger pads."""
+
 OBJECT_DENSITY = 400.0
 """kg/m^3 of every object geom: light, like the hollow plastic toys of table-top benchmarks."""
 
@@ -177,7 +181,10 @@ def _footprint(category: str, s: float) -> Footprint:
         return Footprint(hl, hw, height, 0.6 * height, grasp_x=-0.35 * hl)
     if category == "bottle":
         r, hh = b["radius"] * s, b["half_h"] * s
-        return Footprint(r, r, 2 * hh + 2 * b["neck_h"] * s, 1.1 * hh)
+        height = 2 * hh + 2 * b["neck_h"] * s
+        # Grasp high on the body: the palm sits ~8 cm above the grasp point and must clear
+        # the neck.
+        return Footprint(r, r, height, max(1.1 * hh, min(height - PALM_CLEARANCE, 1.85 * hh)))
     raise ValueError(f"unknown category {category!r}")
 
 

@@ -35,8 +35,10 @@ RECEPTACLE_Y = (0.19, 0.26)
 PICK_UP_HEIGHT = 0.08
 """Lift (m) of an object's bottom above the table that counts as picked up."""
 
+FINGER_DISC = 0.02
+"""Radius (m) of the table area each open finger needs beside a target."""
+
 _YAW_NOISE = {"block": 0.35, "mug": 0.35, "shoe": 0.3}
-_RECEPTACLE_RADIUS = BIN_INNER_HALF + BIN_WALL_T + 0.01
 
 
 @dataclass(frozen=True)
@@ -85,23 +87,53 @@ def sample_receptacles(rng: np.random.Generator) -> dict[str, tuple[float, float
     return out
 
 
+def finger_discs(x: float, y: float, obj: ObjectSpec) -> list[tuple[float, float, float]]:
+    """Where the open fingers go down beside ``obj`` (they close along world y): 2 discs."""
+    off = min(obj.footprint.radius, 0.035) + FINGER_DISC
+    return [(x, y - off, FINGER_DISC), (x, y + off, FINGER_DISC)]
+
+
+def _free(x: float, y: float, r: float, taken: list[tuple[float, float, float]],
+          receptacles: dict[str, tuple[float, float]], clearance: float) -> bool:
+    if any(np.hypot(x - tx, y - ty) <= r + tr + clearance for tx, ty, tr in taken):
+        return False
+    # The bin is a square; the plate a disc.
+    for name, (rx, ry) in receptacles.items():
+        if name == "bin":
+            half = BIN_INNER_HALF + BIN_WALL_T + clearance
+            if abs(x - rx) < half + r and abs(y - ry) < half + r:
+                return False
+        elif np.hypot(x - rx, y - ry) <= PLATE_RADIUS + r + clearance:
+            return False
+    return True
+
+
 def place_objects(rng: np.random.Generator, objs: list[ObjectSpec],
                   receptacles: dict[str, tuple[float, float]], clearance: float = 0.015,
                   tries: int = 200) -> list[Placement] | None:
-    """Non-overlapping start poses for ``objs`` (None if the table is too crowded)."""
+    """Non-overlapping start poses for ``objs`` (None if the table is too crowded).
+
+    The first object is the target: the places its open fingers will go down into are kept
+    free of other objects and of the receptacles, so a grasp is never blocked from the start.
+    """
     (x0, x1), (y0, y1) = OBJECT_REGION
-    taken: list[tuple[float, float, float]] = [(x, y, _RECEPTACLE_RADIUS)
-                                              for x, y in receptacles.values()]
+    taken: list[tuple[float, float, float]] = []
     out = []
-    for obj in objs:
+    for i, obj in enumerate(objs):
         r = obj.footprint.radius
         for _ in range(tries):
             x, y = float(rng.uniform(x0 + r, x1 - r)), float(rng.uniform(y0 + r, y1 - r))
-            if all(np.hypot(x - tx, y - ty) > r + tr + clearance for tx, ty, tr in taken):
-                break
+            if not _free(x, y, r, taken, receptacles, clearance):
+                continue
+            if i == 0 and not all(_free(fx, fy, fr, taken, receptacles, 0.005)
+                                  for fx, fy, fr in finger_discs(x, y, obj)):
+                continue
+            break
         else:
             return None
         taken.append((x, y, r))
+        if i == 0:
+            taken.extend(finger_discs(x, y, obj))
         out.append(Placement(obj, (x, y, sample_yaw(rng, obj))))
     return out
 
