@@ -32,6 +32,9 @@ def test_evaluates_every_n_epochs_and_summarises_the_best_k(tmp_path):
         e["epoch"] for e in sorted(s["evaluations"], key=lambda e: -e["success_mean"])[:2])
     on_disk = json.loads((tmp_path / "protocol.json").read_text())
     assert on_disk["best_k_mean"] == s["best_k_mean"]
+    resumed = TrainingEvalProtocol(SUITE, cfg, out_dir=tmp_path)  # e.g. training resumed
+    assert resumed.summary()["evaluations"] == s["evaluations"]
+    assert resumed.maybe_evaluate(4, policy) is None  # epoch 4 was evaluated already
     tagged = json.loads((tmp_path / "epoch004" / "eval.json").read_text())
     assert tagged["tags"] == {"protocol_epoch": 4} and tagged["split"] == "train"
 

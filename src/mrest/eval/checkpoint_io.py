@@ -12,7 +12,7 @@ from typing import Any
 from mrest.cli import UserError
 from mrest.eval.policy_source import PolicyIdentity, canonical_hash, sha256_file
 from mrest.policy_api import StagedPolicy
-from mrest.streams import StreamSpec
+from mrest.streams import StageSpec, StreamSpec
 
 
 def read_checkpoint(path: Path) -> tuple[Path, dict[str, Any]]:
@@ -65,7 +65,14 @@ def document_identity(path: str | None, weights_sha256: str | None, doc: dict[st
         config_sha256=canonical_hash(doc.get("config", {})),
         method=str(doc.get("method") or doc.get("policy") or "mrest"),
         train_seed=None if seed is None else int(seed), suite=document_suite(doc),
-        streams=document_streams(doc, repr(path)))
+        streams=document_streams(doc, repr(path)), stages=document_stages(doc, repr(path)))
+
+
+def document_stages(doc: dict[str, Any], where: str) -> tuple[StageSpec, ...]:
+    try:
+        return tuple(StageSpec.from_dict(d) for d in doc["stages"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise UserError(f"checkpoint {where}: bad stage specs ({e})") from e
 
 
 def load_checkpoint_policy(path: Path) -> StagedPolicy:

@@ -122,13 +122,15 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
     if live and workers > 1:
         raise UserError("a live policy object can only be evaluated with workers=1; pass a "
                         "checkpoint path or a picklable factory for parallel workers")
-    # A checkpoint's identity is read from its JSON first: a wrong suite fails before loading.
-    ident = identify(checkpoint) if isinstance(checkpoint, str | Path) else None
+    # A checkpoint's identity is read from its JSON first: a wrong suite fails before loading,
+    # and parallel workers load it themselves, so the parent never does.
+    is_path = isinstance(checkpoint, str | Path)
+    ident = identify(checkpoint) if is_path else None
     if ident is not None:
         _check_suite(ident, suite)
-    policy = load_policy(checkpoint)
+    policy = None if is_path and workers > 1 else load_policy(checkpoint)
     ident = ident or identify(checkpoint, policy)
-    _check_compatible(ident, policy, suite, task_list[0], split, env_kwargs, latency)
+    _check_compatible(ident, suite, task_list[0], split, env_kwargs, latency)
     jobs = plan_episodes(task_list, episodes_per_task, seed)
     out = Path(out_dir) if out_dir is not None else None
     bad_video = [i for i in video_episodes if not 0 <= i < len(jobs)]
@@ -147,7 +149,7 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
         if spec.video_dir:
             Path(spec.video_dir).mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    outputs = _run(checkpoint, policy if live else None, spec, jobs, workers, progress)
+    outputs = _run(checkpoint, policy, spec, jobs, workers, progress)
     result = EvalResult(suite, split, seed, episodes_per_task, [r for r, _ in outputs], ident,
                         latency, config, time.perf_counter() - t0, workers,
                         timelines=[tl for _, tl in outputs if tl is not None],
@@ -177,7 +179,7 @@ def _check_suite(ident: PolicyIdentity, suite: str) -> None:
                         f"{ident.suite} or pass a checkpoint trained on {suite!r}")
 
 
-def _check_compatible(ident: PolicyIdentity, policy: Any, suite: str, task: str, split: str,
+def _check_compatible(ident: PolicyIdentity, suite: str, task: str, split: str,
                       env_kwargs: dict[str, Any] | None, latency: LatencySetting) -> None:
     _check_suite(ident, suite)
     env = make_env(suite, task, split, env_kwargs)
@@ -185,8 +187,8 @@ def _check_compatible(ident: PolicyIdentity, policy: Any, suite: str, task: str,
         env_streams = dict(env.unwrapped.stream_specs)
     finally:
         env.close()
-    stages = tuple(policy.stages)
-    check_streams(ident.streams or dict(policy.streams), stages, env_streams,
+    stages = ident.stages
+    check_streams(ident.streams, stages, env_streams,
                   f"checkpoint {ident.path or ident.method!r}")
     check_stages(latency, [s.name for s in stages])
 
@@ -199,12 +201,14 @@ def _progress(it: Iterable[Any], total: int, enabled: bool, desc: str) -> Iterab
     return tqdm(it, total=total, desc=desc, unit="ep", dynamic_ncols=True)
 
 
-def _run(source: PolicySource, live_policy: Any, spec: WorkerSpec, jobs: list[EpisodeJob],
+def _run(source: PolicySource, policy: Any, spec: WorkerSpec, jobs: list[EpisodeJob],
          workers: int, progress: bool) -> list[tuple[EpisodeResult, dict[str, Any] | None]]:
+    """Serial: in this process with ``policy`` (already built). Parallel: spawned workers,
+    each building its own from ``source``."""
     desc = f"eval {spec.suite}/{spec.split}"
     if workers == 1:
         with torch_threads(1):
-            init_worker(source, spec, live_policy)
+            init_worker(source, spec, policy)
             try:
                 return list(_progress(map(run_job, jobs), len(jobs), progress, desc))
             finally:

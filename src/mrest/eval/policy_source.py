@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from mrest.policy_api import StagedPolicy
-from mrest.streams import StreamSpec
+from mrest.streams import StageSpec, StreamSpec
 
 PolicyFactory = Callable[[], StagedPolicy]
 PolicySource = str | Path | PolicyFactory | StagedPolicy
@@ -40,12 +40,15 @@ class PolicyIdentity:
     """Suite the checkpoint was trained on, if it records one."""
     streams: dict[str, StreamSpec] = field(default_factory=dict)
     """Stream specs the policy was trained on."""
+    stages: tuple[StageSpec, ...] = ()
+    """Stage specs of the policy (rates, inputs, latencies as trained)."""
 
     def to_dict(self) -> dict[str, Any]:
         return {"path": self.path, "weights_sha256": self.weights_sha256,
                 "config_sha256": self.config_sha256, "method": self.method,
                 "train_seed": self.train_seed, "suite": self.suite,
-                "streams": {n: s.to_dict() for n, s in sorted(self.streams.items())}}
+                "streams": {n: s.to_dict() for n, s in sorted(self.streams.items())},
+                "stages": [s.to_dict() for s in self.stages]}
 
 
 def sha256_file(path: Path, chunk: int = 1 << 20) -> str:
@@ -99,4 +102,4 @@ def identify(source: PolicySource, policy: StagedPolicy | None = None) -> Policy
             or type(policy).__name__)
     seed = getattr(source, "train_seed", None)
     return PolicyIdentity(None, None, None, str(name), None if seed is None else int(seed),
-                          None, dict(policy.streams))
+                          None, dict(policy.streams), tuple(policy.stages))

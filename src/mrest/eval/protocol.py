@@ -63,12 +63,15 @@ class TrainingEvalProtocol:
     """Evaluate a live policy every N epochs and keep the history (see module docstring)."""
 
     def __init__(self, suite: str, config: TrainingEvalConfig | None = None,
-                 out_dir: str | Path | None = None, progress: bool = False):
+                 out_dir: str | Path | None = None, progress: bool = False,
+                 resume: bool = True):
+        """``resume`` reads the history back from ``out_dir/protocol.json`` (a resumed
+        training run keeps the evaluations it made before the interruption)."""
         self.suite = suite
         self.config = config or TrainingEvalConfig()
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self.progress = progress
-        self.history: list[EpochEval] = []
+        self.history: list[EpochEval] = self._load_history() if resume else []
 
     def due(self, epoch: int, final: bool = False) -> bool:
         """Whether ``epoch`` (number of completed epochs, from 1) is an evaluation epoch."""
@@ -115,6 +118,12 @@ class TrainingEvalProtocol:
             "best_k_mean": (sum(h.success_mean for h in best) / len(best)) if best else None,
             "last": asdict(self.history[-1]) if self.history else None,
         }
+
+    def _load_history(self) -> list[EpochEval]:
+        f = None if self.out_dir is None else self.out_dir / "protocol.json"
+        if f is None or not f.is_file():
+            return []
+        return [EpochEval(**e) for e in json.loads(f.read_text()).get("evaluations", [])]
 
     def _epoch_dir(self, epoch: int) -> Path | None:
         return None if self.out_dir is None else self.out_dir / f"epoch{epoch:03d}"
