@@ -145,18 +145,15 @@ def _robot(policy: BenchPolicy):
 
 
 def _warmup(policy: BenchPolicy, iters: int) -> None:
-    from mrest.runtime.clock import WallClock
+    """First forward passes allocate and pick kernels: run them outside both timed modes."""
     from mrest.runtime.stepper import PolicyStepper
 
-    robot = _robot(policy)
     stepper = PolicyStepper(policy, policy.streams)
-    clock = WallClock()
-    robot.start(clock, stepper.observe)
-    time.sleep(0.1)
+    for name, buf in stepper.streams.items():
+        stepper.observe(name, 0, np.zeros(buf.spec.shape, buf.spec.dtype))
     for k in range(iters):
         for st in policy.stages:
             stepper.run_tick(st.name, k)
-    robot.stop()
 
 
 def run_multirate(policy: BenchPolicy, cfg: BenchConfig) -> dict[str, Any]:
@@ -191,13 +188,14 @@ def run_sync(policy: BenchPolicy, cfg: BenchConfig) -> dict[str, Any]:
         end = t0 + round(cfg.duration_s * 1e9)
         periods: list[int] = []
         k = 0
-        while (t := clock.now_ns()) < end:
+        while (t_loop := clock.now_ns()) < end:
             with torch.inference_mode():
                 for st in policy.stages:
+                    t = clock.now_ns()  # each model reads the newest samples when it runs
                     r = stepper.read_inputs(st, t)
                     value = policy.stage_forward(st.name, r.inputs)
                     stepper.outputs[st.name].publish(StageOutput(k, t, t, value, {}))
-            periods.append(clock.now_ns() - t)
+            periods.append(clock.now_ns() - t_loop)
             k += 1
         robot.stop()
         result.update(iterations=k, seconds=(clock.now_ns() - t0) / 1e9,

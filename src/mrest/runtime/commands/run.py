@@ -37,6 +37,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--vlm-path", default=None, help="where the VLM weights are (hf-clip)")
     p.add_argument("--intra-op-threads", type=int, default=1,
                    help="torch threads per stage thread (default 1)")
+    p.add_argument("--stale-periods", type=float, default=3.0,
+                   help="watchdog: a stream older than this many periods trips (default 3)")
+    p.add_argument("--max-misses", type=int, default=5,
+                   help="watchdog: this many missed deadlines in a row trip (default 5)")
     p.set_defaults(func=run)
 
 
@@ -81,7 +85,12 @@ def make_robot(args: argparse.Namespace, policy: Any) -> Any:
     from mrest.runtime.robots.sim import SimRobot
 
     suite = (getattr(policy, "checkpoint_document", None) or {}).get("suite", {})
-    return SimRobot.for_policy(policy, suite=suite, seed=args.seed)
+    name = suite.get("suite") or suite.get("name")
+    if name not in (None, "coarse"):
+        raise UserError(f"--robot sim runs MT-Coarse, but this checkpoint was trained on suite "
+                        f"{name!r}; use --robot replay --data DATASET for it")
+    return SimRobot.for_policy(policy, suite=suite, seed=args.seed,
+                               max_duration_s=args.duration + 5.0)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -105,7 +114,12 @@ def run(args: argparse.Namespace) -> int:
     if unknown:
         raise UserError(f"--rate for unknown stages {sorted(unknown)}; the policy has "
                         f"{[s.name for s in policy.stages]}")
-    cfg = ExecutorConfig(rates_hz=rates, intra_op_threads=args.intra_op_threads)
+    if args.stale_periods <= 0 or args.max_misses < 1:
+        raise UserError("--stale-periods must be > 0 and --max-misses >= 1")
+    from mrest.runtime.watchdog import WatchdogConfig
+
+    wd = WatchdogConfig(stale_periods=args.stale_periods, max_consecutive_misses=args.max_misses)
+    cfg = ExecutorConfig(rates_hz=rates, intra_op_threads=args.intra_op_threads, watchdog=wd)
     ex = Executor(policy, robot, cfg, instruction=instruction)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,67 @@
+"""``mrest run`` and ``mrest bench runtime`` end to end (short durations)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from mrest.cli import main
+
+torch.set_num_threads(1)
+
+
+def test_run_replay_writes_metrics_and_timeline(runtime_checkpoint, tmp_path, capsys) -> None:
+    ckpt, data, clip = runtime_checkpoint
+    out = tmp_path / "out"
+    rc = main(["run", "--checkpoint", str(ckpt), "--robot", "replay", "--data", str(data),
+               "--duration", "1.5", "--out", str(out), "--vlm-path", str(clip),
+               "--rate", "fast=100", "--stale-periods", "50", "--max-misses", "1000"])
+    err = capsys.readouterr().err
+    assert rc == 0, err
+    m = json.loads((out / "metrics.json").read_text())
+    assert set(m["stages"]) == {"slow", "mid", "fast"}
+    assert m["stages"]["fast"]["target_hz"] == 100.0 and m["stages"]["fast"]["ticks"] > 30
+    for st in m["stages"].values():
+        assert {"achieved_hz", "latency_ms", "lateness_ms", "deadline_misses"} <= set(st)
+    assert set(m["actions"]["staleness_ns"]) == {"third_person_rgb", "wrist_rgb",
+                                                 "force_torque", "proprio"}
+    assert m["trip"] is None and (out / "timeline.png").stat().st_size > 10_000
+    assert "fast" in err and "Hz" in err  # the status line
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--robot", "sim"], "trained on suite 'synthetic'"),
+    (["--robot", "replay"], "needs --data"),
+    (["--rate", "fast=0"], "STAGE=HZ"),
+    (["--rate", "turbo=5", "--robot", "replay", "--data", "DATA"], "unknown stages"),
+])
+def test_run_rejects_bad_input_cleanly(runtime_checkpoint, tmp_path, capsys, argv, message):
+    ckpt, data, clip = runtime_checkpoint
+    argv = [str(data) if a == "DATA" else a for a in argv]
+    rc = main(["run", "--checkpoint", str(ckpt), "--out", str(tmp_path), "--vlm-path",
+               str(clip), "--duration", "1", *argv])
+    assert rc == 2
+    assert message in capsys.readouterr().err
+
+
+def test_run_missing_checkpoint(tmp_path, capsys) -> None:
+    assert main(["run", "--checkpoint", str(tmp_path / "nope"), "--out", str(tmp_path)]) == 2
+    assert "no mrest checkpoint" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_bench_runtime_json_keys(tmp_path) -> None:
+    """Tiny images keep this short; the real figure is measured at 224 px (docs/benchmarks.md)."""
+    path = tmp_path / "bench.json"
+    rc = main(["bench", "runtime", "--json", str(path), "--duration", "1.5",
+               "--image-size", "64", "--fast-hz", "100"])
+    assert rc == 0
+    d = json.loads(path.read_text())
+    assert {"fast_hz", "mid_hz", "slow_hz", "fast_lateness_ms", "sync_hz", "ratio",
+            "model_sizes", "weights"} <= set(d)
+    assert set(d["fast_lateness_ms"]) == {"p50", "p99", "max"}
+    assert d["ratio"] == pytest.approx(d["fast_hz"] / d["sync_hz"])
+    assert d["model_sizes"]["slow"]["params"] > 80e6  # ViT-B/32 sized
+    assert d["fast_hz"] > d["sync_hz"]
