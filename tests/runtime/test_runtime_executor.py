@@ -114,3 +114,23 @@ def test_rate_override_and_unknown_stage(stage) -> None:
         Executor(StagedConvNet(), make_robot(), ExecutorConfig(rates_hz={"nope": 1.0}))
     ex = Executor(StagedConvNet(), make_robot(), ExecutorConfig(rates_hz={stage: 200.0}))
     assert ex.stages[-1].rate_hz == 200.0
+
+
+def test_background_threads_can_be_deprioritised() -> None:
+    import os
+
+    from mrest.runtime.executor import lower_thread_priority
+
+    seen: list[int] = []
+
+    def body() -> None:
+        before = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+        lower_thread_priority(3)
+        seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) - before)
+
+    t = threading.Thread(target=body)
+    t.start()
+    t.join()
+    assert seen == [min(3, 19 - os.getpriority(os.PRIO_PROCESS, 0))]
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == \
+        os.getpriority(os.PRIO_PROCESS, 0)  # the calling thread is untouched

@@ -48,6 +48,8 @@ class BenchConfig:
     """torch intra-op threads per stage thread in the multi-rate runtime."""
     sync_threads: int = 0
     """torch intra-op threads of the synchronous loop (0 = every core: its best case)."""
+    background_nice: int = 0
+    """OS niceness added to the slow and mid stage threads (0 = same priority as fast)."""
     warmup_iters: int = 3
     """Untimed forward passes of every stage before measuring."""
 
@@ -163,7 +165,8 @@ def run_multirate(policy: BenchPolicy, cfg: BenchConfig) -> dict[str, Any]:
     # Deadline misses are measured here, not acted on: a benchmark must not stop at a trip.
     wd = WatchdogConfig(max_consecutive_misses=10**9, stale_periods=1e6)
     ex = Executor(policy, _robot(policy),
-                  ExecutorConfig(intra_op_threads=cfg.intra_op_threads, watchdog=wd))
+                  ExecutorConfig(intra_op_threads=cfg.intra_op_threads, watchdog=wd,
+                                 background_nice=cfg.background_nice))
     res = ex.run(cfg.duration_s)
     return res.summary(per_action=False)
 
@@ -260,7 +263,8 @@ def run_cli(args) -> int:
         raise UserError(f"--duration must be > 0, got {args.duration}")
     cfg = BenchConfig(duration_s=args.duration, fast_hz=args.fast_hz, mid_hz=args.mid_hz,
                       slow_hz=args.slow_hz, image_size=args.image_size,
-                      intra_op_threads=args.intra_op_threads)
+                      intra_op_threads=args.intra_op_threads,
+                      background_nice=args.background_nice)
     out = run_benchmark(cfg)
     text = json.dumps(out, indent=2)
     print(text)

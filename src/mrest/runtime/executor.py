@@ -16,6 +16,7 @@ waking fast thread gets the GIL quickly from a thread busy in Python code.
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 from collections.abc import Callable
@@ -53,6 +54,9 @@ class ExecutorConfig:
     """Streams whose staleness trips the watchdog; default every stream a stage reads."""
     status_interval_s: float = 0.5
     """How often the status callback is called."""
+    background_nice: int = 0
+    """Added to the OS niceness of every stage thread except the action stage (Linux, >= 0
+    needs no privileges): lets the fast loop preempt the big models on a saturated CPU."""
     warmup_ticks: int = 2
     """Untimed ticks of every stage on zero samples before the clock starts (the first forward
     passes allocate and pick kernels, and can take many times a normal tick)."""
@@ -81,6 +85,15 @@ class RunResult:
 
 
 StatusCallback = Callable[[float, "Executor"], None]
+
+
+def lower_thread_priority(by: int) -> None:
+    """Raise the calling thread's niceness by ``by`` (Linux threads have their own)."""
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + by)
+    except (AttributeError, OSError):  # not Linux, or not permitted: run at normal priority
+        pass
 
 
 class Executor:
@@ -115,6 +128,8 @@ class Executor:
     def _stage_loop(self, spec: StageSpec) -> None:
         torch.set_num_threads(self.config.intra_op_threads)
         is_action = spec.name == self.stepper.action_stage
+        if self.config.background_nice and not is_action:
+            lower_thread_priority(self.config.background_nice)
         k = 0
         while True:
             if not self.clock.sleep_until(int(tick_time_ns(k, spec.rate_hz)), self._stop):

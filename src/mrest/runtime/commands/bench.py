@@ -16,6 +16,8 @@ def add_runtime_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--image-size", type=int, default=224, help="camera side (default 224)")
     p.add_argument("--intra-op-threads", type=int, default=1,
                    help="torch threads per stage thread (default 1)")
+    p.add_argument("--background-nice", type=int, default=0,
+                   help="niceness added to the slow and mid threads (default 0)")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
