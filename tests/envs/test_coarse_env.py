@@ -97,13 +97,32 @@ def test_splits_are_disjoint_in_what_they_hold_out():
         assert objs and all(lib.object_split(o) == split for o in objs)
 
 
-@pytest.mark.parametrize("task", ["pick_place", "pick_up"])
+@pytest.mark.parametrize("task", ["pick_place", "pick_up", "push"])
 def test_expert_solves_a_train_episode_of_each_task(task):
     e = CoarseEnv(task=task, blank_cameras=True)
     try:
         r = run_expert_episode(e, PickPlaceExpert(), seed=7)
         assert r["success"], r
         assert r["sim_s"] < e.cfg.episode_s
+    finally:
+        e.close()
+
+
+def test_push_episodes_target_blocks_with_a_free_path():
+    e = CoarseEnv(task="push", blank_cameras=True)
+    try:
+        for seed in range(4):
+            e.reset(seed=seed)
+            ep = e.episode
+            assert ep.target.category == "block" and ep.goal in ("bin", "plate")
+            assert ep.goal in e.instruction
+            assert "push" in e.instruction or "slide" in e.instruction
+            x0, y0, _ = ep.placements[0].pose
+            for p in ep.placements[1:]:
+                # nothing sits in the strip the block is pushed along
+                ahead = (p.pose[1] - y0) * np.sign(ep.receptacles[ep.goal][1] - y0)
+                if -0.05 < ahead < 0.12:
+                    assert abs(p.pose[0] - x0) > ep.target.footprint.radius
     finally:
         e.close()
 

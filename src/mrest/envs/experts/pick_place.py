@@ -1,9 +1,11 @@
 """Scripted experts for the Franka table-top suites, closed-loop on privileged object state.
 
-One state machine covers both skills: approach above the grasp point, descend, close, lift, then
-either hold (``pick_up``) or carry to the goal receptacle, lower, release and retreat
-(``pick_place``). Every tick it re-reads the object pose, so it follows an object that was nudged
-and starts over if the object slips out of the grasp. Actions are the env's: a per-tick TCP
+One state machine covers the grasping skills: approach above the grasp point, descend, close,
+lift, then either hold (``pick_up``) or carry to the goal receptacle, lower, release and retreat
+(``pick_place``). ``push`` closes the gripper, goes down behind the object and slides it along
+world y toward the goal receptacle's side. Every tick it re-reads the object pose, so it follows
+an object that was nudged and starts over if the object slips out of the grasp (or, pushing, if
+it slides off the fingers). Actions are the env's: a per-tick TCP
 target move (speed-limited here, clipped again by the env) and a gripper command (+1 close).
 """
 
@@ -37,6 +39,10 @@ class ExpertConfig:
     """Lift of the object's bottom for ``pick_up``."""
     drop_height: float = 0.025
     """Height above the receptacle floor at which the object is released."""
+    push_speed: float = 0.003
+    """TCP target speed while pushing (m per tick)."""
+    push_gap: float = 0.015
+    """Gap (m) between the closed fingers and the object before the push starts."""
 
 
 class PickPlaceExpert:
@@ -62,6 +68,8 @@ class PickPlaceExpert:
         return np.concatenate([self._move(s, goal, speed), [grip]]).astype(np.float32)
 
     def _plan(self, s: dict) -> tuple[float, np.ndarray, float]:
+        if s["task"] == "push":
+            return self._plan_push(s)
         c, fp = self.cfg, s["footprint"]
         gp, tcp = s["grasp_point"], s["tcp"]
         grasped_z = fp.grasp_z  # TCP height above the object's bottom while grasped
@@ -120,3 +128,30 @@ class PickPlaceExpert:
                 self.phase = "retreat"
             return OPEN, release, c.slow
         return OPEN, release + [0.0, 0.0, 0.12], c.fast
+
+    def _plan_push(self, s: dict) -> tuple[float, np.ndarray, float]:
+        c, fp, obj, tcp = self.cfg, s["footprint"], s["object_pos"], s["tcp"]
+        d = np.array([0.0, float(np.sign(s["goal_pos"][1] - s["start_pos"][1])) or 1.0, 0.0])
+        z = max(0.018, 0.5 * fp.height)  # pad bottoms ~5 mm above the table
+        # Closed pads are ~9 mm thick about the TCP; a block turned by its yaw noise is up to
+        # 1.3x wider along y than its half size.
+        behind = 1.3 * fp.half_y + 0.009
+        pre = obj - d * (behind + c.push_gap)
+        pre[2] = z
+        if self.phase == "approach":
+            goal = pre + [0.0, 0.0, c.hover]
+            if np.linalg.norm((tcp - goal)[:2]) < 0.008 and abs(tcp[2] - goal[2]) < 0.02:
+                self.phase = "descend"
+            return CLOSE, goal, c.fast
+        if self.phase == "descend":
+            if np.linalg.norm((tcp - pre)[:2]) > 0.03:
+                self.phase = "approach"
+            elif abs(tcp[2] - z) < 0.006:
+                self.phase = "push"
+            return CLOSE, pre, c.slow
+        # push: stay on the object's x, keep leading it toward the goal side
+        if abs(tcp[0] - obj[0]) > 0.03 or (tcp - obj)[1] * d[1] > 0:
+            self.phase = "approach"  # slipped past the object: set up again behind it
+        goal = obj - d * behind + d * 0.02
+        goal[2] = z
+        return CLOSE, goal, c.push_speed

@@ -18,7 +18,12 @@ Action: ``dx, dy, dz`` move the commanded TCP target by that many metres this co
 ``grip`` in [-1, 1]: -1 fully open, +1 closed (squeezing with the servo's force limit); values in
 between command a proportional finger opening. The hand always points down.
 
-Ids: ``mrest/Coarse-v0`` (all tasks), ``mrest/CoarsePickPlace-v0``, ``mrest/CoarsePickUp-v0``;
+Tasks: ``pick_place`` (into the bin / onto the plate), ``pick_up``, ``push`` (a block toward the
+bin's or the plate's side of the table, >= 8 cm); instructions from templates in
+:mod:`mrest.envs.suites.coarse_tasks`.
+
+Ids: ``mrest/Coarse-v0`` (all tasks), ``mrest/CoarsePickPlace-v0``, ``mrest/CoarsePickUp-v0``,
+``mrest/CoarsePush-v0``;
 kwargs: ``preset`` (``"cpu"`` / ``"paper"``), ``split``, ``task`` (one task) or ``tasks``,
 ``render_mode``, a full ``config``, or any :class:`CoarseConfig` field as an override.
 """
@@ -39,6 +44,7 @@ from mrest.envs.suites.coarse_tasks import (
     TASKS,
     CoarseEpisode,
     in_receptacle,
+    pushed_enough,
     sample_episode,
 )
 from mrest.streams import StageSpec, StreamKind, StreamSpec
@@ -212,6 +218,8 @@ class CoarseEnv(MultiRateEnv):
         if ep.task == "pick_up":
             left, right = self.sim.scene.touching_pads(0)
             return bool(pos[2] > PICK_UP_HEIGHT and left and right)
+        if ep.task == "push":
+            return pushed_enough(ep, pos)
         assert ep.goal is not None
         if not in_receptacle(ep.goal, ep.receptacles[ep.goal], pos):
             return False
@@ -252,7 +260,8 @@ def _suite_info():
         stages_entry="mrest.envs.suites.coarse:default_stages",
         env_ids={"mrest/Coarse-v0": {},
                  "mrest/CoarsePickPlace-v0": {"tasks": ("pick_place",)},
-                 "mrest/CoarsePickUp-v0": {"tasks": ("pick_up",)}},
+                 "mrest/CoarsePickUp-v0": {"tasks": ("pick_up",)},
+                 "mrest/CoarsePush-v0": {"tasks": ("push",)}},
         tasks=TASKS,
         splits=SPLITS,
         max_episode_steps=None,

@@ -141,6 +141,7 @@ class CoarseSim:
                 grasp_point=pos + rot @ np.array([fp.grasp_x, 0.0, fp.grasp_z]),
                 goal_pos=(None if episode.goal is None
                           else np.array(episode.receptacles[episode.goal])),
+                start_pos=np.array(episode.placements[0].pose[:2]),
             )
         return out
 

@@ -17,7 +17,11 @@ from mrest.envs import objects as lib
 from mrest.envs.objects import ObjectSpec
 from mrest.envs.scene import BIN_INNER_HALF, BIN_WALL_T, PLATE_RADIUS, Placement
 
-TASKS: tuple[str, ...] = ("pick_place", "pick_up")
+TASKS: tuple[str, ...] = ("pick_place", "pick_up", "push")
+PUSH_CATEGORIES: tuple[str, ...] = ("block",)
+"""Only blocks are pushed: round and tall shapes roll or topple under a pushing gripper."""
+PUSH_DISTANCE = 0.08
+"""Displacement (m) toward the named receptacle's side that counts as pushed."""
 
 TEMPLATES: dict[str, tuple[str, ...]] = {
     "pick_place/bin": ("put the {obj} in the bin", "place the {obj} in the bin",
@@ -25,6 +29,8 @@ TEMPLATES: dict[str, tuple[str, ...]] = {
     "pick_place/plate": ("put the {obj} on the plate", "place the {obj} on the plate",
                          "move the {obj} onto the plate"),
     "pick_up": ("pick up the {obj}", "lift the {obj}", "grab the {obj} and lift it"),
+    "push/bin": ("push the {obj} toward the bin", "slide the {obj} toward the bin"),
+    "push/plate": ("push the {obj} toward the plate", "slide the {obj} toward the plate"),
 }
 
 OBJECT_REGION = ((0.33, 0.66), (-0.30, 0.30))
@@ -56,7 +62,7 @@ class CoarseEpisode:
     receptacles: dict[str, tuple[float, float]] = field(default_factory=dict)
     """Receptacle name -> (x, y) of its centre."""
     goal: str | None = None
-    """Receptacle the target must end in (``pick_place``) or None."""
+    """Receptacle the target must end in (``pick_place``) or be pushed toward (``push``)."""
 
     @property
     def target(self) -> ObjectSpec:
@@ -108,13 +114,22 @@ def _free(x: float, y: float, r: float, taken: list[tuple[float, float, float]],
     return True
 
 
+def push_path_discs(x: float, y: float, obj: ObjectSpec, direction: float
+                    ) -> list[tuple[float, float, float]]:
+    """Table area a push along world y (``direction`` = +-1) sweeps: pusher start to goal."""
+    r = obj.footprint.radius
+    ts = np.arange(-(r + 0.045), PUSH_DISTANCE + 0.03 + 1e-9, 0.02)
+    return [(x, y + direction * float(t), r) for t in ts]
+
+
 def place_objects(rng: np.random.Generator, objs: list[ObjectSpec],
                   receptacles: dict[str, tuple[float, float]], clearance: float = 0.015,
-                  tries: int = 200) -> list[Placement] | None:
+                  tries: int = 200, push_toward: str | None = None) -> list[Placement] | None:
     """Non-overlapping start poses for ``objs`` (None if the table is too crowded).
 
-    The first object is the target: the places its open fingers will go down into are kept
-    free of other objects and of the receptacles, so a grasp is never blocked from the start.
+    The first object is the target: the places its open fingers will go down into (or, with
+    ``push_toward``, the whole push path) are kept free of other objects and of the receptacles,
+    so the task is never blocked from the start.
     """
     (x0, x1), (y0, y1) = OBJECT_REGION
     taken: list[tuple[float, float, float]] = []
@@ -125,17 +140,27 @@ def place_objects(rng: np.random.Generator, objs: list[ObjectSpec],
             x, y = float(rng.uniform(x0 + r, x1 - r)), float(rng.uniform(y0 + r, y1 - r))
             if not _free(x, y, r, taken, receptacles, clearance):
                 continue
-            if i == 0 and not all(_free(fx, fy, fr, taken, receptacles, 0.005)
-                                  for fx, fy, fr in finger_discs(x, y, obj)):
-                continue
+            if i == 0:
+                keep_free = _target_zone(x, y, obj, receptacles, push_toward)
+                if not all(_free(fx, fy, fr, taken, receptacles, 0.005)
+                           for fx, fy, fr in keep_free):
+                    continue
             break
         else:
             return None
         taken.append((x, y, r))
         if i == 0:
-            taken.extend(finger_discs(x, y, obj))
+            taken.extend(keep_free)
         out.append(Placement(obj, (x, y, sample_yaw(rng, obj))))
     return out
+
+
+def _target_zone(x: float, y: float, obj: ObjectSpec, receptacles: dict[str, tuple[float, float]],
+                 push_toward: str | None) -> list[tuple[float, float, float]]:
+    if push_toward is None:
+        return finger_discs(x, y, obj)
+    direction = float(np.sign(receptacles[push_toward][1] - y)) or 1.0
+    return push_path_discs(x, y, obj, direction)
 
 
 def sample_episode(rng: np.random.Generator, split: str, tasks: tuple[str, ...] = TASKS,
@@ -149,16 +174,33 @@ def sample_episode(rng: np.random.Generator, split: str, tasks: tuple[str, ...] 
     task = str(rng.choice(list(tasks)))
     while True:
         target = lib.sample_object(rng, split)
+        if task == "push" and target.category not in PUSH_CATEGORIES:
+            continue
         n = int(rng.integers(n_distractors[0], n_distractors[1] + 1))
         objs = [target, *lib.sample_distractors(rng, split, target, n)]
         receptacles = sample_receptacles(rng)
-        placements = place_objects(rng, objs, receptacles)
+        goal = str(rng.choice(list(receptacles))) if task != "pick_up" else None
+        placements = place_objects(rng, objs, receptacles,
+                                   push_toward=goal if task == "push" else None)
         if placements is not None:
             break
-    goal = str(rng.choice(list(receptacles))) if task == "pick_place" else None
-    key = f"pick_place/{goal}" if goal else task
+    key = f"{task}/{goal}" if goal else task
     instruction = str(rng.choice(TEMPLATES[key])).format(obj=target.description)
     return CoarseEpisode(task, split, instruction, tuple(placements), receptacles, goal)
+
+
+def push_direction(episode: CoarseEpisode) -> float:
+    """+1 or -1: the world-y direction from the target's start toward the goal receptacle."""
+    assert episode.goal is not None
+    y0 = episode.placements[0].pose[1]
+    return float(np.sign(episode.receptacles[episode.goal][1] - y0)) or 1.0
+
+
+def pushed_enough(episode: CoarseEpisode, obj_pos: np.ndarray) -> bool:
+    """Whether the target slid ``PUSH_DISTANCE`` toward the goal's side, staying on the table."""
+    x0, y0, _ = episode.placements[0].pose
+    along = (obj_pos[1] - y0) * push_direction(episode)
+    return bool(along >= PUSH_DISTANCE and abs(obj_pos[0] - x0) < 0.05 and obj_pos[2] < 0.02)
 
 
 def in_receptacle(goal: str, centre: tuple[float, float], obj_pos: np.ndarray) -> bool:
