@@ -45,14 +45,20 @@ class Timeline:
 
     @classmethod
     def from_runtime_metrics(cls, metrics: dict[str, Any], label: str = "") -> Timeline:
-        """From ``RunMetrics.summary(per_action=True)``: actions only, no per-stage ticks."""
+        """From the metrics JSON of ``mrest run``: ``actions`` (tick times and staleness per
+        action) and, when present, ``ticks.<stage>.tick_ns``."""
         actions = metrics["actions"]
         stages = list(metrics["stages"])
-        t = [int(x) for x in actions["tick_ns"]]
-        t0 = t[0] if t else 0
-        return cls(stages, {stages[-1]: [x - t0 for x in t]}, [x - t0 for x in t],
+        ticks = {s: [int(x) for x in metrics.get("ticks", {}).get(s, {}).get("tick_ns", [])]
+                 for s in stages}
+        act = [int(x) for x in actions["tick_ns"]]
+        ticks[stages[-1]] = ticks[stages[-1]] or act
+        t0 = min([v[0] for v in ticks.values() if v] + ([act[0]] if act else []), default=0)
+        end = max([v[-1] for v in ticks.values() if v] + ([act[-1]] if act else []), default=0)
+        return cls(stages, {s: [x - t0 for x in v] for s, v in ticks.items()},
+                   [x - t0 for x in act],
                    {s: [int(v) for v in vals] for s, vals in actions["staleness_ns"].items()},
-                   (t[-1] - t0) if t else 0, label)
+                   end - t0, label)
 
     def to_dict(self) -> dict[str, Any]:
         return {"stages": self.stages, "tick_ns": self.tick_ns,
