@@ -65,3 +65,29 @@ def test_bench_runtime_json_keys(tmp_path) -> None:
     assert d["ratio"] == pytest.approx(d["fast_hz"] / d["sync_hz"])
     assert d["model_sizes"]["slow"]["params"] > 80e6  # ViT-B/32 sized
     assert d["fast_hz"] > d["sync_hz"]
+
+
+def test_ctrl_c_stops_cleanly_and_still_writes_outputs(runtime_checkpoint, tmp_path) -> None:
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    ckpt, data, clip = runtime_checkpoint
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "mrest.cli", "run", "--checkpoint", str(ckpt), "--robot",
+         "replay", "--data", str(data), "--duration", "60", "--out", str(out), "--vlm-path",
+         str(clip), "--stale-periods", "50", "--max-misses", "1000"],
+        stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    line = ""
+    while "t=" not in line and time.monotonic() < deadline:  # wait for the live status line
+        line = proc.stderr.readline()
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["interrupted"] is True and 1.0 < m["duration_s"] < 30
+    assert m["stages"]["fast"]["ticks"] > 0 and "stopped cleanly" in err

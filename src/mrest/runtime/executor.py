@@ -180,22 +180,24 @@ class Executor:
     def run(self, duration_s: float, on_status: StatusCallback | None = None) -> RunResult:
         """Run for ``duration_s`` (or until a trip / :meth:`request_stop` / Ctrl-C)."""
         old_switch = sys.getswitchinterval()
-        sys.setswitchinterval(self.config.gil_switch_interval_s)
         interrupted = False
-        torch.set_num_threads(self.config.intra_op_threads)
-        self.robot.prepare()
-        self.warmup()
-        self.clock.restart()
-        self.robot.start(self.clock, self.stepper.observe)
-        self._threads = [threading.Thread(target=self._stage_loop, args=(s,),
-                                          name=f"stage-{s.name}", daemon=True)
-                         for s in self.stages]
-        self._threads.append(threading.Thread(target=self._watchdog_loop, name="watchdog",
-                                              daemon=True))
-        for t in self._threads:
-            t.start()
         end_ns = round(duration_s * 1e9)
+        started = False
         try:
+            torch.set_num_threads(self.config.intra_op_threads)
+            self.robot.prepare()
+            self.warmup()
+            sys.setswitchinterval(self.config.gil_switch_interval_s)
+            self.clock.restart()
+            started = True
+            self.robot.start(self.clock, self.stepper.observe)
+            self._threads = [threading.Thread(target=self._stage_loop, args=(s,),
+                                              name=f"stage-{s.name}", daemon=True)
+                             for s in self.stages]
+            self._threads.append(threading.Thread(target=self._watchdog_loop,
+                                                  name="watchdog", daemon=True))
+            for t in self._threads:
+                t.start()
             while not self._stop.is_set() and self.clock.now_ns() < end_ns:
                 self._stop.wait(min(self.config.status_interval_s,
                                     max(0.0, (end_ns - self.clock.now_ns()) / 1e9)))
@@ -204,8 +206,9 @@ class Executor:
         except KeyboardInterrupt:
             interrupted = True
         finally:
-            elapsed = min(self.clock.now_ns(), end_ns) / 1e9
+            elapsed = min(self.clock.now_ns(), end_ns) / 1e9 if started else 0.0
             self._stop.set()
+            self.robot.hold()  # whatever stopped the run, the last command is "stay put"
             for t in self._threads:
                 t.join(timeout=10.0)
             self.robot.stop()

@@ -127,12 +127,14 @@ def run(args: argparse.Namespace) -> int:
           f"stages " + ", ".join(f"{s.name} {s.rate_hz:g} Hz" for s in ex.stages),
           file=sys.stderr)
     tty = sys.stderr.isatty()
+    last_line = [-1e9]
 
     def status(t_s: float, e: Executor) -> None:
         line = e.status_line(t_s)
         if tty:
             print("\r" + line, end="", file=sys.stderr, flush=True)
-        elif int(t_s * 2) % 10 == 0:  # every ~5 s when logging to a file
+        elif t_s - last_line[0] >= 5.0:  # a line every 5 s when logging to a file
+            last_line[0] = t_s
             print(line, file=sys.stderr, flush=True)
 
     result = ex.run(args.duration, on_status=status)
