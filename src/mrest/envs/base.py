@@ -41,7 +41,7 @@ from typing import Any, Protocol
 import gymnasium as gym
 import numpy as np
 
-from mrest.schedule import tick_time_ns
+from mrest.schedule import num_ticks, tick_time_ns
 from mrest.streams import StageSpec, StreamKind, StreamSpec
 
 PAD_T_NS = -1
@@ -88,23 +88,6 @@ class _StreamBuffer:
         self.data = np.zeros((max_n, *spec.shape), dtype=spec.dtype)
         self.t_ns = np.full(max_n, PAD_T_NS, dtype=np.int64)
         self.n = 0
-        self.next_j = 0  # index of the next nominal sample time
-        self.next_t = 0  # its time (cached: tick_time_ns is exact but slow-ish)
-        self._nominal: list[int] = [0]
-
-    def restart(self) -> None:
-        self.clear()
-        self.next_j, self.next_t = 0, 0
-
-    def advance_past(self, t_ns: int) -> None:
-        """Move the next nominal time beyond ``t_ns`` (skips several if the stream outruns
-        the physics grid)."""
-        while self.next_t <= t_ns:
-            self.next_j += 1
-            if self.next_j >= len(self._nominal):
-                self._nominal = [int(t) for t in tick_time_ns(
-                    np.arange(2 * len(self._nominal) + 16), self.spec.rate_hz)]
-            self.next_t = self._nominal[self.next_j]
 
     def clear(self) -> None:
         self.data[: self.n] = 0
@@ -167,6 +150,15 @@ class MultiRateEnv(gym.Env):
         self._grid_t = [int(t) for t in tick_time_ns(np.arange(n_grid), self.physics_hz)]
         self._tick_t = [int(t) for t in tick_time_ns(np.arange(self.max_ticks + 2),
                                                      self.control_hz)]
+        # Which streams sample at each grid point of an episode (most points: none): sample j
+        # at the first grid time >= its nominal time (same rule as _streams_due, vectorised).
+        self._due: list[list[str]] = [[] for _ in range(n_grid)]
+        grid = np.asarray(self._grid_t, dtype=np.int64)
+        for name, spec in self.sensor_specs.items():
+            nominal = tick_time_ns(np.arange(num_ticks(spec.rate_hz, int(grid[-1]))),
+                                   spec.rate_hz)
+            for n in np.unique(np.searchsorted(grid, np.asarray(nominal), side="left")):
+                self._due[int(n)].append(name)
 
     # ------------------------------------------------------------------ subclass hooks
 
@@ -240,16 +232,22 @@ class MultiRateEnv(gym.Env):
             return self._tick_t[self._k]
         return int(tick_time_ns(self._k, self.control_hz))
 
+    def _streams_due(self, n: int) -> list[str]:
+        """Streams with a nominal sample time in ``(t_{n-1}, t_n]`` (sampled at grid ``n``)."""
+        t, t_prev = self.grid_time_ns(n), self.grid_time_ns(n - 1) if n > 0 else -1
+        return [name for name, s in self.sensor_specs.items()
+                if num_ticks(s.rate_hz, t) > num_ticks(s.rate_hz, t_prev)]
+
     def _sample_due(self) -> None:
         """Take every sample due at the current grid time ``t_n``."""
         n = self._n
         if n <= self._sampled_n:
             return
-        t = self.grid_time_ns(n)
-        for name, buf in self._buffers.items():
-            if t >= buf.next_t:
-                buf.add(t, self._read(name))
-                buf.advance_past(t)
+        due = self._due[n] if n < len(self._due) else self._streams_due(n)
+        if due:
+            t = self.grid_time_ns(n)
+            for name in due:
+                self._buffers[name].add(t, self._read(name))
         self._sampled_n = n
 
     def _advance_to(self, t_end_ns: int) -> None:
@@ -272,7 +270,7 @@ class MultiRateEnv(gym.Env):
         self._new_episode(self.np_random, dict(options or {}))
         self._n, self._k, self._sampled_n = 0, 0, -1
         for buf in self._buffers.values():
-            buf.restart()
+            buf.clear()
         self._refresh()
         self._fresh = True
         self._sample_due()
