@@ -30,11 +30,13 @@ def make_robot() -> ReplayRobot:
 
 # Other jobs share this 2-core box, so publishing threads may fall behind by tens of ms: the
 # tests use generous limits (the exact 3-period rule is tested on the virtual clock).
-LENIENT = WatchdogConfig(startup_grace_s=0.2, stale_periods=25, max_consecutive_misses=10**6)
+LENIENT = WatchdogConfig(startup_grace_s=0.2, stale_periods=100, max_consecutive_misses=10**6)
+STALE_TEST = WatchdogConfig(startup_grace_s=0.2, stale_periods=25, max_consecutive_misses=10**6)
 
 
-def run_with(policy, robot, seconds: float, at: float | None = None, fault=None, **cfg):
-    config = ExecutorConfig(watchdog=LENIENT, **cfg)
+def run_with(policy, robot, seconds: float, at: float | None = None, fault=None,
+             watchdog: WatchdogConfig = LENIENT, **cfg):
+    config = ExecutorConfig(watchdog=watchdog, **cfg)
     ex = Executor(policy, robot, config)
     if fault is not None:
         threading.Timer(at, fault).start()
@@ -79,7 +81,7 @@ def test_a_stage_that_raises_trips_and_the_robot_holds() -> None:
 def test_a_stream_that_stops_trips_within_its_limit() -> None:
     robot = make_robot()
     res, ex = run_with(StagedConvNet(), robot, 3.0, at=0.5,
-                       fault=lambda: robot.silenced.add("force_torque"))
+                       fault=lambda: robot.silenced.add("force_torque"), watchdog=STALE_TEST)
     assert res.trip is not None and (res.trip.cause, res.trip.source) == \
         ("stale_stream", "force_torque")
     last = ex.stepper.streams["force_torque"].latest_time_ns()
