@@ -441,7 +441,7 @@ def add_table(spec, with_lights: bool = True) -> None:
     floor = wb.add_geom()
     floor.name = "floor"
     floor.type = mujoco.mjtGeom.mjGEOM_PLANE
-    floor.size = np.array([3.0, 3.0, 0.1])
+    floor.size = np.array([3.0, 3.0, 1.5])  # z = render grid spacing: few quads
     floor.pos = np.array([0.0, 0.0, -0.75])
     floor.material = "mat_floor"
     floor.contype = floor.conaffinity = 0
