@@ -107,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(str(e)) from e
     robot = make_robot(args, policy)
     check_streams(policy, robot)
+    robot.prepare()  # builds the sim episode, which draws the instruction
     instruction = args.instruction or getattr(robot, "instruction", "") or ""
     if not instruction:
         raise UserError("no instruction: pass --instruction TEXT")

@@ -2,7 +2,7 @@
 
 The simulation thread owns the MuJoCo model and its renderer (EGL contexts are per thread). It
 steps the environment with physics and the operational-space controller at ``physics_hz``
-(1 kHz by default) in slices of ``1 / step_hz`` (4 ms by default), waiting for the wall clock
+(1 kHz by default) in slices of ``1 / step_hz`` (2 ms by default), waiting for the wall clock
 before each slice so that a sample is never published before its capture time; then it
 publishes every sample the slice captured (cameras at 30 Hz, force-torque and proprioception at
 250 Hz, each at its own rate) with capture time = sim time on the runtime's clock.
@@ -36,8 +36,10 @@ class SimRobotConfig:
 
     physics_hz: float = 1000.0
     """Physics and impedance-controller rate."""
-    step_hz: float = 250.0
-    """Slices per second the thread advances (and publishes) at; divides ``physics_hz``."""
+    step_hz: float = 500.0
+    """Slices per second the thread advances (and publishes) at; divides ``physics_hz``.
+    Measured here (load ~4.7): force-torque delivery delay p99 14.9 ms at 250, 8.8 at 500,
+    8.4 at 1000 slices/s (camera renders inside a slice dominate); 500 costs less CPU."""
     seed: int = 0
     """Episode seed (scene, objects, instruction)."""
     max_duration_s: float = 120.0
