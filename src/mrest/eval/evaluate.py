@@ -116,20 +116,8 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
         raise UserError(f"--episodes-per-task must be >= 1, got {episodes_per_task}")
     if workers < 1:
         raise UserError(f"--workers must be >= 1, got {workers}")
-    all_tasks = suite_tasks(suite, split)
-    task_list = _select_tasks(all_tasks, tasks, suite)
-    live = isinstance(checkpoint, StagedPolicy)
-    if live and workers > 1:
-        raise UserError("a live policy object can only be evaluated with workers=1; pass a "
-                        "checkpoint path or a picklable factory for parallel workers")
-    # A checkpoint's identity is read from its JSON first: a wrong suite fails before loading,
-    # and parallel workers load it themselves, so the parent never does.
-    is_path = isinstance(checkpoint, str | Path)
-    ident = identify(checkpoint) if is_path else None
-    if ident is not None:
-        _check_suite(ident, suite)
-    policy = None if is_path and workers > 1 else load_policy(checkpoint)
-    ident = ident or identify(checkpoint, policy)
+    task_list = _select_tasks(suite_tasks(suite, split), tasks, suite)
+    policy, ident = _prepare_policy(checkpoint, suite, workers)
     _check_compatible(ident, suite, task_list[0], split, env_kwargs, latency)
     jobs = plan_episodes(task_list, episodes_per_task, seed)
     out = Path(out_dir) if out_dir is not None else None
@@ -161,6 +149,22 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
     if out is not None:
         write_results(result, out)
     return result
+
+
+def _prepare_policy(source: PolicySource, suite: str, workers: int
+                    ) -> tuple[StagedPolicy | None, PolicyIdentity]:
+    """The policy for a serial run (None when parallel workers load a checkpoint themselves)
+    and its identity. A checkpoint's identity is read from its JSON first, so a wrong suite
+    fails before anything heavy is loaded."""
+    if isinstance(source, StagedPolicy) and workers > 1:
+        raise UserError("a live policy object can only be evaluated with workers=1; pass a "
+                        "checkpoint path or a picklable factory for parallel workers")
+    if isinstance(source, str | Path):
+        ident = identify(source)
+        _check_suite(ident, suite)
+        return (None if workers > 1 else load_policy(source)), ident
+    policy = load_policy(source)
+    return policy, identify(source, policy)
 
 
 def _select_tasks(all_tasks: list[str], tasks: Sequence[str] | None, suite: str) -> list[str]:
