@@ -49,6 +49,9 @@ def main() -> None:
     p.add_argument("--episodes", type=int, default=6)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--cpu", type=int, default=0, help="CPU to pin to")
+    p.add_argument("--also-physics-hz", type=float, default=500.0,
+                   help="also measure collection at this physics rate (0: skip); the default "
+                        "750 Hz puts every default rate on the grid, 500 Hz (2 ms) does not")
     args = p.parse_args()
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {args.cpu})
@@ -56,10 +59,13 @@ def main() -> None:
     full = _run(args.episodes, args.seed)
     physics = _run(args.episodes, args.seed, blank_cameras=True)
     render_ms = ((full["cpu_s"] - physics["cpu_s"]) / max(full["frames"], 1)) * 1e3
+    other = (_run(args.episodes, args.seed, physics_hz=args.also_physics_hz)
+             if args.also_physics_hz else None)
     print(json.dumps({
         "benchmark": "sim_throughput", "suite": "coarse", "preset": "cpu",
         "episodes": args.episodes, "one_core": True,
         "collection": full, "physics_and_control_only": physics,
+        f"collection_physics_{args.also_physics_hz:g}hz": other,
         "real_time_factor": full["real_time_factor"],
         "real_time_factor_cpu": full["real_time_factor_cpu"],
         "render_cpu_ms_per_frame": render_ms,
