@@ -38,20 +38,31 @@ class WallClock:
     def restart(self) -> None:
         self._t0 = time.monotonic_ns()
 
+    @property
+    def origin_ns(self) -> int:
+        """``time.monotonic_ns()`` at time zero; system-wide, so other processes can share it."""
+        return self._t0
+
     def now_ns(self) -> int:
         return time.monotonic_ns() - self._t0
 
     def sleep_until(self, t_ns: int, stop: threading.Event | None = None) -> bool:
-        while True:
-            if stop is not None and stop.is_set():
-                return False
-            remaining = t_ns - self.now_ns()
-            if remaining <= 0:
-                return True
-            if remaining > SPIN_NS:
-                # Cap each nap so a stop request is seen within 50 ms.
-                time.sleep(min(remaining - SPIN_NS, 50_000_000) / 1e9)
-            # else: busy-wait for the last stretch
+        return sleep_until_monotonic(self._t0 + t_ns, stop)
+
+
+def sleep_until_monotonic(deadline_ns: int, stop: threading.Event | None = None) -> bool:
+    """Block until ``time.monotonic_ns() >= deadline_ns``: sleep, then busy-wait the last
+    ``SPIN_NS``; False if ``stop`` was set first."""
+    while True:
+        if stop is not None and stop.is_set():
+            return False
+        remaining = deadline_ns - time.monotonic_ns()
+        if remaining <= 0:
+            return True
+        if remaining > SPIN_NS:
+            # Cap each nap so a stop request is seen within 50 ms.
+            time.sleep(min(remaining - SPIN_NS, 50_000_000) / 1e9)
+        # else: busy-wait for the last stretch
 
 
 class VirtualClock:

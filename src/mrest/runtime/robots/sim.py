@@ -1,33 +1,42 @@
-"""``SimRobot``: an MT-Coarse scene running in real time in its own thread.
+"""``SimRobot``: an MT-Coarse scene running in real time beside the runtime.
 
-The simulation thread owns the MuJoCo model and its renderer (EGL contexts are per thread). It
-steps the environment with physics and the operational-space controller at ``physics_hz``
-(1 kHz by default) in slices of ``1 / step_hz`` (2 ms by default), waiting for the wall clock
-before each slice so that a sample is never published before its capture time; then it
-publishes every sample the slice captured (cameras at 30 Hz, force-torque and proprioception at
-250 Hz, each at its own rate) with capture time = sim time on the runtime's clock.
+The simulation runs in its own process (its own interpreter and GIL) and a receiver thread in
+the runtime's process hands its samples to the runtime. A thread was tried first: the simulation
+is Python-heavy (~40% of a core at 500 slices/s) and the stage threads of a small policy are too
+(many small torch ops), so they fought over the GIL and the simulation fell behind by 150-560 ms
+(median force-torque staleness behind each action, 6 s runs on this 2-core box at load ~5);
+a real robot's sensors do not share the policy's interpreter either.
+
+The simulation process owns the MuJoCo model and its renderer. It steps the environment with
+physics and the operational-space controller at ``physics_hz`` (1 kHz by default) in slices of
+``1 / step_hz`` (2 ms by default), waiting for the wall clock before each slice so that a sample
+is never published before its capture time; after each slice it sends every sample the slice
+captured (cameras at 30 Hz, force-torque and proprioception at 250 Hz, each at its own rate),
+stamped with its capture time = sim time on the runtime's wall clock (``time.monotonic_ns`` is
+system-wide, so both processes share the clock origin).
 
 Actions are the policy's (delta TCP position per control tick + gripper). :meth:`apply_action`
-queues one; the simulation thread applies it at its next slice through the environment's own
+sends one; the simulation applies the newest at its next slice through the environment's own
 limit code (the action-space clip = speed limit, then ``CoarseSim.set_action`` = workspace box
 and lead limit), so limits live in one place. :meth:`hold` freezes the target at the measured TCP.
 """
 
 from __future__ import annotations
 
+import contextlib
+import multiprocessing as mp
 import os
 import threading
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
-from mrest.runtime.clock import Clock
+from mrest.runtime.clock import Clock, WallClock, sleep_until_monotonic
 from mrest.runtime.robots.base import Command, Robot, SampleSink
 from mrest.streams import StreamSpec
-
-os.environ.setdefault("MUJOCO_GL", "egl")
 
 
 @dataclass(frozen=True)
@@ -37,19 +46,19 @@ class SimRobotConfig:
     physics_hz: float = 1000.0
     """Physics and impedance-controller rate."""
     step_hz: float = 500.0
-    """Slices per second the thread advances (and publishes) at; divides ``physics_hz``.
-    Measured here (load ~4.7): force-torque delivery delay p99 14.9 ms at 250, 8.8 at 500,
-    8.4 at 1000 slices/s (camera renders inside a slice dominate); 500 costs less CPU."""
+    """Slices per second the simulation advances (and publishes) at; divides ``physics_hz``.
+    Measured here (load ~4.7, simulation alone): force-torque delivery delay p99 14.9 ms at 250,
+    8.8 at 500, 8.4 at 1000 slices/s (camera renders inside a slice dominate)."""
     seed: int = 0
     """Episode seed (scene, objects, instruction)."""
     max_duration_s: float = 120.0
     """Longest run the simulated episode is prepared for (the env precomputes its time grid)."""
     env_overrides: dict[str, Any] = field(default_factory=dict)
-    """Extra ``CoarseConfig`` fields (preset sizes, split, tasks, ...)."""
+    """Extra ``CoarseConfig`` fields (camera sizes, split, tasks, ...)."""
 
 
 class SimRobot(Robot):
-    """MT-Coarse in real time (see module docstring)."""
+    """MT-Coarse in real time in a child process (see module docstring)."""
 
     def __init__(self, preset: str = "cpu", config: SimRobotConfig | None = None):
         from mrest.envs.suites.coarse import make_config, sensor_specs
@@ -62,20 +71,15 @@ class SimRobot(Robot):
                                   episode_s=c.max_duration_s + 30.0)
         self.stream_specs: dict[str, StreamSpec] = sensor_specs(self.env_config)
         self.instruction = ""
-        self._pending: np.ndarray | None = None
-        self._grip = -1.0
-        self._target = np.zeros(3)
         self._held = False
-        self._hold_applied = False
-        self._stop = threading.Event()
-        self._ready = threading.Event()
-        self._prepared = threading.Event()
-        self._go = threading.Event()
-        self._clock: Clock | None = None
-        self._sink: SampleSink | None = None
         self._errors: list[str] = []
-        self._thread: threading.Thread | None = None
-        self.env: Any = None
+        self._proc: Any = None
+        self._samples: Any = None  # parent end: samples and status in
+        self._commands: Any = None  # parent end: commands out
+        self._send_lock = threading.Lock()
+        self._receiver: threading.Thread | None = None
+        self._target = np.zeros(3)
+        self._tcp: np.ndarray | None = None
         self.steps = 0
         """Slices simulated so far."""
         self.late_slices = 0
@@ -98,106 +102,168 @@ class SimRobot(Robot):
         return cls(str(task.get("preset", "cpu")),
                    SimRobotConfig(seed=seed, env_overrides=overrides, **kw))
 
-    # ---------------------------------------------------------------- thread
+    # ---------------------------------------------------------------- lifecycle
 
     def prepare(self) -> None:
-        """Build the scene and reset the episode in the simulation thread (takes seconds)."""
-        if self._thread is None:
-            self._thread = threading.Thread(target=self._run, name="sim-robot", daemon=True)
-            self._thread.start()
-        if not self._prepared.wait(timeout=300.0):
+        """Start the simulation process; it builds the scene and resets the episode."""
+        if self._proc is not None:
+            return
+        ctx = mp.get_context("spawn")  # never fork a process that holds torch thread pools
+        self._samples, child_out = ctx.Pipe(duplex=False)
+        child_in, self._commands = ctx.Pipe(duplex=False)
+        self._proc = ctx.Process(target=_simulation_main, name="mrest-sim-robot", daemon=True,
+                                 args=(self.env_config, self.config.seed, child_out, child_in))
+        self._proc.start()
+        child_out.close()
+        child_in.close()
+        if not self._samples.poll(300.0):
             self._errors.append("simulation was not built within 300 s")
+            return
+        msg = self._samples.recv()
+        if msg[0] == "error":
+            self._errors.append(msg[1])
+            return
+        _, self.instruction, self._target, self._tcp = msg
 
     def start(self, clock: Clock, sink: SampleSink) -> None:
+        if not isinstance(clock, WallClock):
+            raise TypeError("SimRobot runs in real time: it needs the runtime's WallClock")
         self.prepare()
-        self._clock, self._sink = clock, sink
-        self._go.set()
-        if not self._ready.wait(timeout=30.0):
-            self._errors.append("simulation did not start within 30 s")
+        if self._errors:
+            return
+        self._send(("go", clock.origin_ns))
+        self._receiver = threading.Thread(target=self._receive, args=(sink,),
+                                          name="sim-receiver", daemon=True)
+        self._receiver.start()
 
-    def _run(self) -> None:
-        try:
-            self._simulate()
-        except Exception as e:  # reported through errors(); the watchdog trips on it
-            self._errors.append(f"simulation raised {type(e).__name__}: {e}")
-        finally:
-            self._prepared.set()
-            self._ready.set()
-            if self.env is not None:
-                self.env.close()
-
-    def _simulate(self) -> None:
-        from mrest.envs.suites.coarse import CoarseEnv
-
-        env = CoarseEnv(config=self.env_config)
-        self.env = env
-        obs, info = env.reset(seed=self.config.seed)
-        self.instruction = info["instruction"]
-        sim = env.sim
-        self._target = sim.target.copy()
-        self._prepared.set()
-        while not self._go.wait(timeout=0.1):
-            if self._stop.is_set():
+    def _receive(self, sink: SampleSink) -> None:
+        while True:
+            try:
+                msg = self._samples.recv()
+            except (EOFError, OSError):
                 return
-        clock, sink = self._clock, self._sink
-        offset = clock.now_ns()
-        self._publish(obs, offset, sink)
-        self._ready.set()
-        low, high = env.action_space.low, env.action_space.high
-        while not self._stop.is_set():
-            t_next = offset + int(env.time_ns + round(1e9 / self.config.step_hz))
-            if clock.now_ns() > t_next:
-                self.late_slices += 1
-            if not clock.sleep_until(t_next, self._stop):
+            if msg[0] == "slice":
+                _, samples, self._target, self._tcp, self.steps, self.late_slices = msg
+                for name, t, sample in samples:
+                    sink(name, t, sample)
+            elif msg[0] == "error":
+                self._errors.append(msg[1])
+            elif msg[0] == "stopped":
                 return
-            action = np.array([0.0, 0.0, 0.0, self._grip], np.float32)
-            if self._held:
-                if not self._hold_applied:
-                    sim.target = sim.data.site_xpos[sim.h.tcp_site].copy()
-                    self._hold_applied = True
-            else:
-                pending, self._pending = self._pending, None
-                if pending is not None:
-                    action = np.clip(pending.astype(np.float32), low, high)
-                    self._grip = float(action[3])
-            obs, *_ = env.step(action)
-            self._target = sim.target.copy()
-            self.steps += 1
-            self._publish(obs, offset, sink)
 
-    @staticmethod
-    def _publish(obs: dict[str, dict[str, Any]], offset: int, sink: SampleSink) -> None:
-        events = [(int(o["t_ns"][i]), name, o["data"][i])
-                  for name, o in obs.items() for i in range(int(o["n"]))]
-        for t, name, sample in sorted(events, key=lambda e: e[0]):
-            sink(name, offset + t, sample)
+    def _send(self, msg: tuple) -> None:
+        with self._send_lock:
+            try:
+                self._commands.send(msg)
+            except (BrokenPipeError, OSError) as e:
+                if not self._errors:
+                    self._errors.append(f"simulation process is gone ({e})")
+
+    def stop(self) -> None:
+        if self._proc is None:
+            return
+        self._send(("stop",))
+        self._proc.join(timeout=10.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=5.0)
+        if self._receiver is not None and self._receiver is not threading.current_thread():
+            self._receiver.join(timeout=5.0)
 
     # ---------------------------------------------------------------- commands
 
     def apply_action(self, action: np.ndarray, t_ns: int) -> Command:
         a = np.asarray(action, np.float32).reshape(-1)
         if not self._held:
-            self._pending = a.copy()
-        return Command(t_ns, self._target.copy(), float(a[3]) if a.size > 3 else self._grip)
+            self._send(("action", a))
+        return Command(t_ns, np.array(self._target), float(a[3]) if a.size > 3 else 0.0)
 
     def hold(self) -> None:
-        self._held = True
+        if not self._held:
+            self._held = True
+            if self._proc is not None:
+                self._send(("hold",))
 
     @property
     def held(self) -> bool:
         return self._held
 
     def tcp_position(self) -> np.ndarray | None:
-        """Measured TCP position (m), or None before the simulation started."""
-        if self.env is None:
-            return None
-        sim = self.env.sim
-        return sim.data.site_xpos[sim.h.tcp_site].copy()
+        """Measured TCP position (m) as of the newest slice, or None before the start."""
+        return None if self._tcp is None else np.array(self._tcp)
 
     def errors(self) -> list[str]:
+        if self._proc is not None and self._proc.exitcode not in (None, 0) and not self._errors:
+            self._errors.append(f"simulation process exited with code {self._proc.exitcode}")
         return list(self._errors)
 
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None and self._thread is not threading.current_thread():
-            self._thread.join(timeout=10.0)
+
+# -------------------------------------------------------------------- the child process
+
+
+def _simulation_main(env_config: Any, seed: int, out: Any, commands: Any) -> None:
+    """Entry point of the simulation process."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    env = None
+    try:
+        from mrest.envs.suites.coarse import CoarseEnv
+
+        env = CoarseEnv(config=env_config)
+        obs, info = env.reset(seed=seed)
+        sim = env.sim
+        out.send(("prepared", info["instruction"], sim.target.copy(), _tcp(sim)))
+        msg = commands.recv()
+        if msg[0] != "go":
+            return
+        _run_slices(env, obs, origin_ns=int(msg[1]), out=out, commands=commands)
+    except Exception as e:  # reported to the runtime, whose watchdog trips on it
+        with contextlib.suppress(BrokenPipeError, OSError):
+            out.send(("error", f"simulation raised {type(e).__name__}: {e}"))
+    finally:
+        if env is not None:
+            env.close()
+        with contextlib.suppress(BrokenPipeError, OSError):
+            out.send(("stopped",))
+
+
+def _tcp(sim: Any) -> np.ndarray:
+    return sim.data.site_xpos[sim.h.tcp_site].copy()
+
+
+def _run_slices(env: Any, obs: dict, origin_ns: int, out: Any, commands: Any) -> None:
+    sim = env.sim
+    offset = time.monotonic_ns() - origin_ns  # run time of sim time 0
+    slice_ns = round(1e9 / env.control_hz)
+    low, high = env.action_space.low, env.action_space.high
+    grip, held, steps, late = -1.0, False, 0, 0
+    out.send(("slice", _samples(obs, offset), sim.target.copy(), _tcp(sim), steps, late))
+    while True:
+        deadline = origin_ns + offset + env.time_ns + slice_ns
+        if time.monotonic_ns() > deadline:
+            late += 1
+        sleep_until_monotonic(deadline)
+        action = None
+        while commands.poll():
+            msg = commands.recv()
+            if msg[0] == "stop":
+                return
+            if msg[0] == "hold" and not held:
+                held = True
+                sim.target = _tcp(sim)  # hold where the hand is now
+            elif msg[0] == "action" and not held:
+                action = msg[1]
+        if action is not None:
+            action = np.clip(np.asarray(action, np.float32), low, high)
+            grip = float(action[3])
+        else:
+            action = np.array([0.0, 0.0, 0.0, grip], np.float32)  # keep the target
+        obs, *_ = env.step(action)
+        steps += 1
+        out.send(("slice", _samples(obs, offset), sim.target.copy(), _tcp(sim), steps, late))
+
+
+def _samples(obs: dict, offset: int) -> list[tuple[str, int, np.ndarray]]:
+    """Every valid sample of an observation, shifted to run time, in capture order."""
+    events = [(name, offset + int(o["t_ns"][i]), np.array(o["data"][i]))
+              for name, o in obs.items() for i in range(int(o["n"]))]
+    return sorted(events, key=lambda e: e[1])
