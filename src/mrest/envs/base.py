@@ -252,16 +252,18 @@ class MultiRateEnv(gym.Env):
 
     def _advance_to(self, t_end_ns: int) -> None:
         """Run physics steps that start before ``t_end_ns``; sample everything ``<= t_end_ns``."""
-        while self.grid_time_ns(self._n) < t_end_ns:
-            self._physics_step(self._fresh)
+        physics_step, sample_due, grid_time = self._physics_step, self._sample_due, \
+            self.grid_time_ns  # bound once: this loop runs ~750 times per simulated second
+        while grid_time(self._n) < t_end_ns:
+            physics_step(self._fresh)
             # Derived quantities now describe grid n (the start of the step just taken).
-            self._sample_due()
+            sample_due()
             self._n += 1
             self._fresh = False
-        if self.grid_time_ns(self._n) <= t_end_ns and self._sampled_n < self._n:
+        if grid_time(self._n) <= t_end_ns and self._sampled_n < self._n:
             self._refresh()
             self._fresh = True
-            self._sample_due()
+            sample_due()
 
     # ------------------------------------------------------------------ gymnasium API
 

@@ -196,7 +196,7 @@ class CoarseEnv(MultiRateEnv):
         self.sim.set_action(action)
 
     def _physics_step(self, fresh: bool) -> None:
-        self.sim.physics_step(fresh)
+        self._sim.physics_step(fresh)  # built by reset(), which always comes first
 
     def _refresh(self) -> None:
         self.sim.refresh()
