@@ -107,3 +107,31 @@ def test_unused_pool_objects_are_not_drawn(renderer):
                     _view())
     _, seg = renderer.render([one], _view())
     assert set(np.unique(seg)) == {-1, 0}
+
+
+def _named_pairs(caption: str) -> set[tuple[str, str]]:
+    """(colour, category) pairs a training-vocabulary caption names."""
+    nouns = {vocab.category_word(k, False): k for k in CATEGORIES}
+    pairs, colour = set(), None
+    for w in caption.replace(",", "").split():
+        if w in COLOURS:
+            colour = w
+        elif w in nouns and colour is not None:
+            pairs.add((colour, nouns[w]))
+            colour = None
+    return pairs
+
+
+def test_training_hard_negatives_never_name_heldout_pairs(renderer):
+    train = render_corpus(renderer, 60, seed=4, heldout=False, grid=8, negatives=True)
+    negs = train.extra["hard_negative"]
+    assert sum(n is not None for n in negs) >= 45
+    kinds = set()
+    for neg, cap, objs in zip(negs, train.captions, train.objects, strict=True):
+        if neg is None:
+            continue
+        assert neg != cap
+        assert _named_pairs(cap) == {(o.colour, o.category) for o in objs}
+        assert not any(is_heldout_pair(c, k) for c, k in _named_pairs(neg)), neg
+        kinds.add("swap" if _named_pairs(neg) != _named_pairs(cap) else "flip")
+    assert kinds == {"swap", "flip"}

@@ -34,6 +34,8 @@ class PretrainConfig:
     """AdamW weight decay (not applied to norms, biases, position embeddings, scales)."""
     warmup: float = 0.05
     """Fraction of steps spent warming up."""
+    hard_negatives: bool = True
+    """Add a colour-swapped / relation-flipped caption per training scene as a negative."""
     region_weight: float = 0.5
     """Weight of each region-level term (grounding and object contrast)."""
     seed: int = 0
@@ -57,7 +59,7 @@ class PretrainConfig:
         return hashlib.sha256(blob + f"v{RECIPE_VERSION}".encode()).hexdigest()[:10]
 
 
-RECIPE_VERSION = 1
+RECIPE_VERSION = 2
 """Bump when a code change alters what a config builds, so cached builds are not reused."""
 
 PRESETS: dict[str, PretrainConfig] = {

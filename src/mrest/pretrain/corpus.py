@@ -48,10 +48,28 @@ def patch_coverage(seg: np.ndarray, n_objects: int, grid: int) -> np.ndarray:
     return cells.reshape(n_objects, grid * grid).astype(np.float32)
 
 
+def hard_negative(objs: list[SceneObject], layout, caption, prefer_swap: bool) -> str | None:
+    """A training caption's hard negative (NegCLIP-style): the two named objects' colours
+    swapped or the relation flipped (``prefer_swap`` picks when both apply); never one that
+    names a held-out colour x shape pair."""
+    from mrest.pretrain.scenes import is_heldout_pair, relation
+
+    a, b = objs[0], objs[1]
+    can_swap = a.colour != b.colour and a.category != b.category and not (
+        is_heldout_pair(b.colour, a.category) or is_heldout_pair(a.colour, b.category))
+    can_flip = relation(layout, 0, 1) != "near"
+    if can_swap and (prefer_swap or not can_flip):
+        return caption(colour_swap=True)
+    return caption(relation_flip=True) if can_flip else None
+
+
 def render_corpus(renderer: CorpusRenderer, n: int, seed: int, heldout: bool, grid: int,
                   ranges: SceneRanges | None = None, eval_captions: bool = False,
-                  progress: str | None = None) -> Corpus:
-    """Render ``n`` scenes (``heldout``: each contains a held-out colour x shape pair)."""
+                  progress: str | None = None, negatives: bool = False) -> Corpus:
+    """Render ``n`` scenes (``heldout``: each contains a held-out colour x shape pair).
+
+    ``eval_captions`` adds the evaluation captions; ``negatives`` a hard negative per scene.
+    """
     ranges = ranges or SceneRanges()
     rng = np.random.default_rng(seed)
     size = renderer.size
@@ -62,8 +80,9 @@ def render_corpus(renderer: CorpusRenderer, n: int, seed: int, heldout: bool, gr
     captions: list[str] = []
     regions: list[list[str]] = []
     objects: list[list[SceneObject]] = []
-    extra: dict[str, list] = {"paraphrase": [], "colour_swap": [], "relation_flip": [],
-                              "region_paraphrase": [], "relation": []}
+    extra: dict[str, list] = {"paraphrase": [], "paraphrase_phrasing": [], "colour_swap": [],
+                              "relation_flip": [], "region_paraphrase": [], "relation": [],
+                              "hard_negative": []}
     bar = None
     if progress:
         from tqdm import tqdm
@@ -88,10 +107,14 @@ def render_corpus(renderer: CorpusRenderer, n: int, seed: int, heldout: bool, gr
         captions.append(caption())
         regions.append([region_caption(o) for o in objs])
         objects.append(objs)
+        if negatives:
+            extra["hard_negative"].append(
+                hard_negative(objs, layout, caption, prefer_swap=cap_seed % 2 == 0))
         if eval_captions:
             from mrest.pretrain.scenes import relation
 
             extra["paraphrase"].append(caption(paraphrase=True))
+            extra["paraphrase_phrasing"].append(caption(heldout_phrasing=True))
             same_colour = objs[0].colour == objs[1].colour
             extra["colour_swap"].append(
                 None if same_colour else caption(colour_swap=True))
@@ -106,4 +129,4 @@ def render_corpus(renderer: CorpusRenderer, n: int, seed: int, heldout: bool, gr
     if bar is not None:
         bar.close()
     return Corpus(images, coverage, n_obj, captions, regions, objects,
-                  extra if eval_captions else {})
+                  {k: v for k, v in extra.items() if v})

@@ -97,7 +97,9 @@ def evaluate_corpus(model: MiniVLM, corpus: Corpus, text, gallery: int) -> dict[
     img, patches = embed_images(model, corpus.images)
     out = {"retrieval": retrieval_top1(img, text(corpus.captions), gallery),
            "retrieval_paraphrase": retrieval_top1(img, text(corpus.extra["paraphrase"]),
-                                                  gallery)}
+                                                  gallery),
+           "retrieval_paraphrase_phrasing_only": retrieval_top1(
+               img, text(corpus.extra["paraphrase_phrasing"]), gallery)}
     for key in ("colour_swap", "relation_flip"):
         idx = [i for i, c in enumerate(corpus.extra[key]) if c is not None]
         out[f"binding_{key}"] = pairwise_preference(

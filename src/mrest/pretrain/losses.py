@@ -1,7 +1,8 @@
 """Contrastive objectives of mini pretraining: image-level InfoNCE and a region-level term.
 
 * Image level (as CLIP, text side locked): symmetric InfoNCE between the pooled image embedding
-  and the projected caption embedding over the batch.
+  and the projected caption embedding over the batch, with NegCLIP-style hard negatives
+  (colour-swapped / relation-flipped captions) as extra text columns.
 * Region level (for object grounding, in the spirit of MDETR's contrastive alignment):
   (a) *grounding*: each region caption ("the small red block") scores every patch of its own
   image; the target distribution is the object's patch coverage, so the caption must point at
@@ -16,12 +17,19 @@ import torch
 from torch.nn import functional as F
 
 
-def image_text_infonce(img: torch.Tensor, txt: torch.Tensor, scale: torch.Tensor
-                       ) -> torch.Tensor:
-    """img, txt: (B, E) unit vectors of matching pairs -> symmetric InfoNCE loss."""
+def image_text_infonce(img: torch.Tensor, txt: torch.Tensor, scale: torch.Tensor,
+                       negatives: torch.Tensor | None = None) -> torch.Tensor:
+    """img, txt: (B, E) unit vectors of matching pairs -> symmetric InfoNCE loss.
+
+    ``negatives`` (B', E): extra hard-negative captions, added as columns of the image->text
+    direction only (NegCLIP): each image must also beat, e.g., its caption with colours swapped.
+    """
     logits = scale * img @ txt.T                                    # (B, B)
     target = torch.arange(img.shape[0], device=img.device)
-    return 0.5 * (F.cross_entropy(logits, target) + F.cross_entropy(logits.T, target))
+    t2i = F.cross_entropy(logits.T, target)
+    if negatives is not None:
+        logits = torch.cat([logits, scale * img @ negatives.T], dim=1)  # (B, B + B')
+    return 0.5 * (F.cross_entropy(logits, target) + t2i)
 
 
 def grounding_loss(patches: torch.Tensor, region_txt: torch.Tensor, coverage: torch.Tensor,

@@ -96,7 +96,8 @@ class TextBank:
 
 def _corpus_texts(c: Corpus) -> list[str]:
     out = list(c.captions) + [r for rs in c.regions for r in rs]
-    for key in ("paraphrase", "colour_swap", "relation_flip"):
+    for key in ("paraphrase", "paraphrase_phrasing", "colour_swap", "relation_flip",
+                "hard_negative"):
         out += [t for t in c.extra.get(key, []) if t is not None]
     out += [r for rs in c.extra.get("region_paraphrase", []) for r in rs]
     return out
@@ -129,9 +130,10 @@ def _lr_at(step: int, cfg: PretrainConfig) -> float:
 
 def train_step(model: MiniVLM, opt: torch.optim.Optimizer, cfg: PretrainConfig,
                images: torch.Tensor, caption_raw: torch.Tensor, region_ids: torch.Tensor,
-               coverage: torch.Tensor, bank: TextBank) -> dict[str, float]:
+               coverage: torch.Tensor, bank: TextBank,
+               negative_raw: torch.Tensor | None = None) -> dict[str, float]:
     """One optimiser step. images (B,3,S,S) float; caption_raw (B,384); region_ids (B,K);
-    coverage (B,K,N)."""
+    coverage (B,K,N); negative_raw (B',384) hard-negative captions (extra text columns)."""
     heads = model.heads
     last = model.tower(images)[-1]                                  # (B, N, D)
     img = heads.image_embedding(last)                               # (B, E)
@@ -139,7 +141,9 @@ def train_step(model: MiniVLM, opt: torch.optim.Optimizer, cfg: PretrainConfig,
     txt = heads.text_embedding(caption_raw)                         # (B, E)
     s_img = heads.log_scale_image.exp().clamp(max=100)
     s_reg = heads.log_scale_region.exp().clamp(max=100)
-    loss_img = losses.image_text_infonce(img, txt, s_img)
+    negatives = None if negative_raw is None or not len(negative_raw) \
+        else heads.text_embedding(negative_raw)
+    loss_img = losses.image_text_infonce(img, txt, s_img, negatives)
 
     valid = region_ids >= 0                                         # (B, K)
     image_index = valid.nonzero()[:, 0]                             # (R,)
@@ -165,6 +169,8 @@ def train(model: MiniVLM, cfg: PretrainConfig, corpus: Corpus, bank: TextBank,
                             betas=(0.9, 0.98), eps=1e-6)
     gen = torch.Generator().manual_seed(cfg.seed)
     caption_ids = bank.ids(corpus.captions)
+    negs = corpus.extra.get("hard_negative") or [None] * len(corpus)
+    negative_ids = torch.tensor([bank.index[t] if t is not None else -1 for t in negs])
     regions = _region_table(corpus, bank)
     coverage = torch.from_numpy(corpus.coverage)
     images = torch.from_numpy(corpus.images)                        # (M, S, S, 3) uint8
@@ -183,8 +189,9 @@ def train(model: MiniVLM, cfg: PretrainConfig, corpus: Corpus, bank: TextBank,
         for g in opt.param_groups:
             g["lr"] = _lr_at(step, cfg)
         x = images[idx].permute(0, 3, 1, 2).float() / 255           # (B, 3, S, S)
+        neg = negative_ids[idx]
         stats = train_step(model, opt, cfg, x, bank.vectors[caption_ids[idx]], regions[idx],
-                           coverage[idx], bank)
+                           coverage[idx], bank, bank.vectors[neg[neg >= 0]])
         history.append(stats)
         if bar is not None:
             bar.update(1)
@@ -225,7 +232,8 @@ def pretrain_mini(cfg: PretrainConfig, out_dir: str | Path, progress: bool = Tru
     renderer = CorpusRenderer(cfg.tower.image_size, copies=cfg.scenes.max_objects)
     try:
         train_c = render_corpus(renderer, cfg.n_train, cfg.seed * 1000 + 1, False, grid,
-                                cfg.scenes, progress="render train corpus" if progress else None)
+                                cfg.scenes, progress="render train corpus" if progress else None,
+                                negatives=cfg.hard_negatives)
         held_c = render_corpus(renderer, cfg.n_eval, cfg.seed * 1000 + 2, True, grid, cfg.scenes,
                                eval_captions=True,
                                progress="render held-out eval" if progress else None)

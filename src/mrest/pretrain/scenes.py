@@ -225,12 +225,15 @@ def phrase(o: SceneObject, paraphrase: bool = False) -> str:
 
 def scene_caption(objs: list[SceneObject], layout: SceneLayout, rng: np.random.Generator,
                   paraphrase: bool = False, colour_swap: bool = False,
-                  relation_flip: bool = False) -> str:
+                  relation_flip: bool = False, heldout_phrasing: bool = False) -> str:
     """Caption naming every object, the first two with their spatial relation.
 
+    ``paraphrase``: held-out synonyms *and* held-out phrasing; ``heldout_phrasing``: only the
+    held-out templates and relation words (training words for the objects).
     ``colour_swap`` swaps the colours of the first two objects and ``relation_flip`` says the
     opposite relation: both make the hard negatives of the binding tests.
     """
+    phrasing = paraphrase or heldout_phrasing
     a, b = objs[0], objs[1]
     if colour_swap:
         a, b = (SceneObject(a.category, b.colour, a.size, a.texture, a.x, a.y, a.yaw),
@@ -238,10 +241,9 @@ def scene_caption(objs: list[SceneObject], layout: SceneLayout, rng: np.random.G
     rel = relation(layout, 0, 1)
     if relation_flip:
         rel = {"left": "right", "right": "left", "front": "behind", "behind": "front"}.get(rel, rel)
-    k = 1 if paraphrase else 0
-    rel_words = str(rng.choice(vocab.RELATION_WORDS[rel][k]))
-    templates = vocab.HELDOUT_TEMPLATES if paraphrase else vocab.TRAIN_TEMPLATES
-    rest_t = vocab.HELDOUT_REST if paraphrase else vocab.TRAIN_REST
+    rel_words = str(rng.choice(vocab.RELATION_WORDS[rel][1 if phrasing else 0]))
+    templates = vocab.HELDOUT_TEMPLATES if phrasing else vocab.TRAIN_TEMPLATES
+    rest_t = vocab.HELDOUT_REST if phrasing else vocab.TRAIN_REST
     rest = "".join(rest_t.format(c=vocab.with_article(phrase(o, paraphrase))) for o in objs[2:])
     return str(rng.choice(templates)).format(a=vocab.with_article(phrase(a, paraphrase)),
                                              rel=rel_words,

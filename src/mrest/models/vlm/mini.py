@@ -79,7 +79,7 @@ class MiniVLM(VLMBackbone):
 
     def text_features(self, texts: list[str]) -> torch.Tensor:
         raw = shared_text_encoder().encode(list(texts))            # (B, 384), frozen
-        device = self.heads.text_proj[0].weight.device
+        device = self.heads.text_proj.weight.device
         return self.heads.text_embedding(raw.to(device))           # (B, E)
 
     def image_embedding(self, images: torch.Tensor) -> torch.Tensor:

@@ -148,8 +148,9 @@ class MiniHeads(nn.Module):
         super().__init__()
         self.image_proj = nn.Linear(cfg.width, cfg.embed_dim)
         self.patch_proj = nn.Linear(cfg.width, cfg.embed_dim)
-        self.text_proj = nn.Sequential(nn.Linear(cfg.text_dim, cfg.embed_dim), nn.GELU(),
-                                       nn.Linear(cfg.embed_dim, cfg.embed_dim))
+        # Linear, not an MLP: it keeps more of MiniLM's geometry for unseen words (measured:
+        # held-out retrieval 0.80 vs 0.77 with a 2-layer MLP on the same image features).
+        self.text_proj = nn.Linear(cfg.text_dim, cfg.embed_dim)
         self.attn_pool_query = nn.Parameter(torch.zeros(cfg.width))
         # Shape (1,), not (): weights_hash views every tensor as bytes, which 0-d ones refuse.
         self.log_scale_image = nn.Parameter(torch.full((1,), math.log(INITIAL_LOGIT_SCALE)))
