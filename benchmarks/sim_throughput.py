@@ -44,11 +44,22 @@ def _run(episodes: int, seed: int, **env_kwargs) -> dict:
             "real_time_factor_cpu": sim_s / cpu, "frames": frames}
 
 
+def _median(runs: list[dict]) -> dict:
+    """The run with the median CPU-time real-time factor, plus the spread of both factors."""
+    ordered = sorted(runs, key=lambda r: r["real_time_factor_cpu"])
+    out = dict(ordered[len(ordered) // 2])
+    out["real_time_factor_cpu_all"] = [round(r["real_time_factor_cpu"], 2) for r in runs]
+    out["real_time_factor_all"] = [round(r["real_time_factor"], 2) for r in runs]
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--episodes", type=int, default=6)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--cpu", type=int, default=0, help="CPU to pin to")
+    p.add_argument("--repeats", type=int, default=3,
+                   help="interleaved repeats of every configuration; medians are reported")
     p.add_argument("--also-physics-hz", type=float, default=500.0,
                    help="also measure collection at this physics rate (0: skip); the default "
                         "750 Hz puts every default rate on the grid, 500 Hz (2 ms) does not")
@@ -56,14 +67,19 @@ def main() -> None:
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {args.cpu})
     load0 = os.getloadavg()
-    full = _run(args.episodes, args.seed)
-    physics = _run(args.episodes, args.seed, blank_cameras=True)
+    configs = {"full": {}, "physics": {"blank_cameras": True}}
+    if args.also_physics_hz:
+        configs["other"] = {"physics_hz": args.also_physics_hz}
+    runs: dict[str, list[dict]] = {k: [] for k in configs}
+    for _ in range(args.repeats):  # interleaved, so load changes hit every configuration
+        for name, kw in configs.items():
+            runs[name].append(_run(args.episodes, args.seed, **kw))
+    full, physics = _median(runs["full"]), _median(runs["physics"])
+    other = _median(runs["other"]) if "other" in runs else None
     render_ms = ((full["cpu_s"] - physics["cpu_s"]) / max(full["frames"], 1)) * 1e3
-    other = (_run(args.episodes, args.seed, physics_hz=args.also_physics_hz)
-             if args.also_physics_hz else None)
     print(json.dumps({
         "benchmark": "sim_throughput", "suite": "coarse", "preset": "cpu",
-        "episodes": args.episodes, "one_core": True,
+        "episodes": args.episodes, "repeats": args.repeats, "one_core": True,
         "collection": full, "physics_and_control_only": physics,
         f"collection_physics_{args.also_physics_hz:g}hz": other,
         "real_time_factor": full["real_time_factor"],
