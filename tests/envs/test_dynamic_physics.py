@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import mujoco
 import numpy as np
 import pytest
 
@@ -28,6 +27,9 @@ def run(sim: BallbotPickSim, seconds: float, ee_vel=(0, 0, 0), base_vel=(0, 0), 
 
 
 def test_open_loop_is_unstable_and_lqr_stabilises_the_linearised_model(sim):
+    # imported here, after mrest.envs has chosen the GL backend (EGL) for every test module
+    import mujoco
+
     m = sim.model
     d = mujoco.MjData(m)
     d.qpos[:] = sim.data.qpos

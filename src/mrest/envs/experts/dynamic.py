@@ -22,13 +22,13 @@ import numpy as np
 class DynamicExpertConfig:
     """Gains and thresholds of the scripted dynamic pick-up expert."""
 
-    dash_speed: float = 0.5
+    dash_speed: float = 0.45
     """Closing speed of the hand during the guarded move onto the block (m/s)."""
     standoff: float = 0.10
     """The guarded move starts with the grasp point this far behind the block centre (m)."""
     grasp_reach: float = 0.42
     """Forward ee offset from the ball centre at the grasp; sets where the base heads (m)."""
-    grasp_above_centre: float = 0.01
+    grasp_above_centre: float = 0.02
     """Grasp height above the block centre (m)."""
     contact_force: float = 1.5
     """Deviation of the wrist force from its tare that counts as contact (N)."""

@@ -64,6 +64,12 @@ class BallbotConfig:
     """Stiffness of the finger servos (N/m); with the force limit it sets the grip force."""
     gripper_force: float = 12.0
     """Force limit of each finger servo (N)."""
+    finger_half_height: float = 0.02
+    """Half height of each finger pad (m); with the grip force it sets how well a closing
+    grasp straightens a block that has started to tip."""
+    palm_half_height: float = 0.008
+    """Half height of the palm pad (m): a narrow pad pushes a block at one height, so a block
+    pushed above its centre of mass tips instead of sliding."""
     ee_offset: float = 0.025
     """Distance from the wrist (palm plane) to the grasp point between the fingertips (m)."""
     turret_pitch_deg: float = 66.0
@@ -81,6 +87,8 @@ def robot_xml(cfg: BallbotConfig, start_xy: tuple[float, float] = (0.0, 0.0)) ->
     sh = cfg.shoulder_height
     tr = cfg.torso_radius
     g = cfg.gripper_open
+    fh = cfg.finger_half_height
+    ph = cfg.palm_half_height
     pitch = cfg.turret_pitch_deg
     # A camera looks along its -z: image right = world -y, image up tilted back by `pitch`,
     # so it looks along +x and down by `pitch`.
@@ -125,21 +133,21 @@ def robot_xml(cfg: BallbotConfig, start_xy: tuple[float, float] = (0.0, 0.0)) ->
                       mass="0.15" material="arm" contype="0" conaffinity="0"/>
                 <body name="wrist" pos="0 0 0">
                   <site name="ft_site" pos="0 0 0" size="0.01"/>
-                  <geom name="palm" type="box" pos="-0.004 0 0" size="0.006 0.045 0.025"
+                  <geom name="palm" type="box" pos="-0.004 0 0" size="0.006 0.045 {ph}"
                         mass="0.08" material="gripper" contype="1" conaffinity="1"
                         solref="0.01 1" friction="1 0.005 0.0001"/>
                   <site name="ee" pos="{cfg.ee_offset} 0 0" size="0.006" rgba="1 1 0 0.5"/>
                   <body name="finger_l" pos="0 0 0">
                     <joint name="finger_l" type="slide" axis="0 1 0" range="0 {g}"
                            limited="true" damping="1" armature="0.01"/>
-                    <geom name="finger_l" type="box" pos="0.04 0.006 0" size="0.04 0.006 0.02"
+                    <geom name="finger_l" type="box" pos="0.04 0.006 0" size="0.04 0.006 {fh}"
                           mass="0.03" material="gripper" contype="1" conaffinity="1"
                           friction="1.5 0.005 0.0001" solref="0.005 1"/>
                   </body>
                   <body name="finger_r" pos="0 0 0">
                     <joint name="finger_r" type="slide" axis="0 -1 0" range="0 {g}"
                            limited="true" damping="1" armature="0.01"/>
-                    <geom name="finger_r" type="box" pos="0.04 -0.006 0" size="0.04 0.006 0.02"
+                    <geom name="finger_r" type="box" pos="0.04 -0.006 0" size="0.04 0.006 {fh}"
                           mass="0.03" material="gripper" contype="1" conaffinity="1"
                           friction="1.5 0.005 0.0001" solref="0.005 1"/>
                   </body>

@@ -53,7 +53,7 @@ class DynamicTaskConfig:
     """Table extent in y, centred on y = 0."""
     block_half: tuple[float, float, float] = (0.02, 0.02, 0.06)
     """Half sizes of each block: tall and narrow, so it tips before it slides."""
-    block_mass: float = 0.08
+    block_mass: float = 0.06
     """Mass of each block (light: a push topples it)."""
     block_friction: float = 1.0
     """Sliding friction of the blocks (high: the push tips rather than slides them)."""
