@@ -152,10 +152,11 @@ def preset(name: str) -> Config:
         return Config(
             preset="cpu",
             policy=PolicyConfig(image_size=None, wrist_image_size=64,
-                                wrist_widths=(16, 32, 64, 128), wrist_stem_pool=False,
+                                wrist_widths=(16, 32, 64, 128), wrist_stem_pool=True,
                                 width=64, fusion_layers=2, heads=4, ff_dim=128, dropout=0.0,
                                 head_hidden=256),
-            train=TrainConfig(epochs=12, batch_size=64, lr=1e-3, warmup_epochs=1.0,
+            augment=AugmentConfig(third_person_offsets=5),
+            train=TrainConfig(epochs=8, batch_size=64, lr=1e-3, warmup_epochs=1.0,
                               steps_per_epoch=None, log_every_steps=20),
         )
     raise ValueError(f"unknown preset {name!r}; known: paper, cpu")

@@ -350,6 +350,19 @@ class MResTPolicy(nn.Module):
         m = missing.to(x.device).view(-1, *([1] * (x.dim() - 1)))
         return torch.where(m, learned.expand_as(x), x)
 
+    def stage_parameters(self) -> dict[str, dict[str, int]]:
+        """stage -> {"total", "trainable"} parameter counts (the VLM counts in the slow stage)."""
+        parts = {self.slow_name: ("backbone.", "slow_adapter.", "slow_missing"),
+                 self.mid_name: ("wrist.", "wrist_missing", "fusion.", "mid_missing"),
+                 self.fast_name: ("vector_embed.", "vector_missing.", "head.")}
+        trainable = {id(p) for p in self.trainable_parameters()}
+        out = {}
+        for stage, prefixes in parts.items():
+            ps = [p for n, p in self.named_parameters() if n.startswith(prefixes)]
+            out[stage] = {"total": sum(p.numel() for p in ps),
+                          "trainable": sum(p.numel() for p in ps if id(p) in trainable)}
+        return out
+
     def checkpoint_state(self) -> dict[str, torch.Tensor]:
         """Weights to save: the frozen backbone is identified by hash instead of copied."""
         return {k: v for k, v in self.state_dict().items()

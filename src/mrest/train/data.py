@@ -109,16 +109,23 @@ class TrainData:
     # ---------------------------------------------------------------- batches
     def make_batch(self, indices: Sequence[int], tp_stream: str,
                    cache: FeatureCache | None = None,
-                   offset_choice: torch.Tensor | None = None) -> TrainBatch:
+                   offset_choice: torch.Tensor | None = None, dedupe: bool = True
+                   ) -> TrainBatch:
         """Rate-aware batch for the given items.
+
+        ``dedupe=False`` gives every control tick its own slow and mid rows (the naive loop
+        that recomputes the whole chain per sample, for benchmarks).
 
         With ``cache``, third-person images are not read: features of a random fixed crop
         offset (``offset_choice`` per slow row, else drawn from torch's RNG) are looked up.
         """
         items = self.sampler.__getitems__(list(indices))
         slow, mid, fast = (s.name for s in self.stages)
-        mid_rows, mid_of = _dedupe(items, mid)
-        slow_rows, slow_of = _dedupe([items[i] for i in mid_rows], slow)
+        if dedupe:
+            mid_rows, mid_of = _dedupe(items, mid)
+            slow_rows, slow_of = _dedupe([items[i] for i in mid_rows], slow)
+        else:
+            mid_rows = mid_of = slow_rows = slow_of = list(range(len(items)))
 
         fast_in = self._stage_inputs(items, fast)
         mid_in = self._stage_inputs([items[i] for i in mid_rows], mid)
