@@ -111,15 +111,21 @@ class SimRobot(Robot):
         ctx = mp.get_context("spawn")  # never fork a process that holds torch thread pools
         self._samples, child_out = ctx.Pipe(duplex=False)
         child_in, self._commands = ctx.Pipe(duplex=False)
-        self._proc = ctx.Process(target=_simulation_main, name="mrest-sim-robot", daemon=True,
-                                 args=(self.env_config, self.config.seed, child_out, child_in))
-        self._proc.start()
+        proc = ctx.Process(target=_simulation_main, name="mrest-sim-robot", daemon=True,
+                           args=(self.env_config, self.config.seed, child_out, child_in))
+        proc.start()  # a script that spawns must guard its main code (``__main__`` idiom)
+        self._proc = proc
         child_out.close()
         child_in.close()
         if not self._samples.poll(300.0):
             self._errors.append("simulation was not built within 300 s")
             return
-        msg = self._samples.recv()
+        try:
+            msg = self._samples.recv()
+        except EOFError:
+            self._errors.append(f"simulation process died while starting (exit code "
+                                f"{proc.join(5.0) or proc.exitcode})")
+            return
         if msg[0] == "error":
             self._errors.append(msg[1])
             return
