@@ -67,6 +67,7 @@ def test_bench_runtime_json_keys(tmp_path) -> None:
     assert d["fast_hz"] > d["sync_hz"]
 
 
+@pytest.mark.slow
 def test_ctrl_c_stops_cleanly_and_still_writes_outputs(runtime_checkpoint, tmp_path) -> None:
     import signal
     import subprocess
