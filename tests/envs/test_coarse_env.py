@@ -140,3 +140,18 @@ def test_paper_preset_has_224_images():
         make_config("nope")
     with pytest.raises(ValueError):
         CoarseEnv(task="fly")
+
+
+def test_no_tall_object_stands_where_the_hand_works():
+    from mrest.envs.suites.coarse_tasks import HAND_BOTTOM, HAND_HALF, sample_episode
+
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        ep = sample_episode(rng, "heldout-geometry", ("pick_place", "pick_up"))
+        x0, y0, _ = ep.placements[0].pose
+        fp = ep.target.footprint
+        for p in ep.placements[1:]:
+            r = p.obj.footprint.radius
+            near = (abs(p.pose[0] - x0) < HAND_HALF[0] + abs(fp.grasp_x) + r
+                    and abs(p.pose[1] - y0) < HAND_HALF[1] + r)
+            assert not (near and p.obj.footprint.height > fp.grasp_z + HAND_BOTTOM - 0.005)

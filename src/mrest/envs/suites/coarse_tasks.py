@@ -43,6 +43,11 @@ PICK_UP_HEIGHT = 0.08
 
 FINGER_DISC = 0.02
 """Radius (m) of the table area each open finger needs beside a target."""
+HAND_HALF = (0.035, 0.105)
+"""Half extents (m, world x / y) of the Panda hand's footprint around the TCP (it is wide along
+the fingers' closing axis, world y)."""
+HAND_BOTTOM = 0.045
+"""Height (m) of the lowest hand part (finger knuckles) above the TCP."""
 
 _YAW_NOISE = {"block": 0.35, "mug": 0.35, "shoe": 0.3}
 
@@ -129,10 +134,12 @@ def place_objects(rng: np.random.Generator, objs: list[ObjectSpec],
 
     The first object is the target: the places its open fingers will go down into (or, with
     ``push_toward``, the whole push path) are kept free of other objects and of the receptacles,
-    so the task is never blocked from the start.
+    and no object tall enough to meet the (wide) hand stands under it while it works there, so
+    the task is never blocked from the start.
     """
     (x0, x1), (y0, y1) = OBJECT_REGION
     taken: list[tuple[float, float, float]] = []
+    hand_zone = (0.0, 0.0, 0.0, 0.0, np.inf)
     out = []
     for i, obj in enumerate(objs):
         r = obj.footprint.radius
@@ -145,14 +152,39 @@ def place_objects(rng: np.random.Generator, objs: list[ObjectSpec],
                 if not all(_free(fx, fy, fr, taken, receptacles, 0.005)
                            for fx, fy, fr in keep_free):
                     continue
+            elif _under_hand(x, y, obj, hand_zone):
+                continue
             break
         else:
             return None
         taken.append((x, y, r))
         if i == 0:
             taken.extend(keep_free)
+            hand_zone = _hand_zone(x, y, obj, receptacles, push_toward)
         out.append(Placement(obj, (x, y, sample_yaw(rng, obj))))
     return out
+
+
+def _hand_zone(x: float, y: float, obj: ObjectSpec, receptacles: dict[str, tuple[float, float]],
+               push_toward: str | None) -> tuple[float, float, float, float, float]:
+    """(x_lo, x_hi, y_lo, y_hi, z): the box the hand sweeps over the target, above height z."""
+    fp = obj.footprint
+    hx, hy = HAND_HALF[0] + abs(fp.grasp_x), HAND_HALF[1]
+    if push_toward is None:
+        return (x - hx, x + hx, y - hy, y + hy, fp.grasp_z + HAND_BOTTOM)
+    direction = float(np.sign(receptacles[push_toward][1] - y)) or 1.0
+    ends = (y - direction * (fp.radius + 0.03), y + direction * (PUSH_DISTANCE + 0.02))
+    tcp_z = max(0.018, 0.5 * fp.height)
+    return (x - hx, x + hx, min(ends) - hy, max(ends) + hy, tcp_z + HAND_BOTTOM)
+
+
+def _under_hand(x: float, y: float, obj: ObjectSpec,
+                zone: tuple[float, float, float, float, float]) -> bool:
+    """Whether ``obj`` at (x, y) is tall enough, and near enough, to meet the working hand."""
+    x_lo, x_hi, y_lo, y_hi, z = zone
+    r = obj.footprint.radius
+    return (obj.footprint.height > z - 0.005 and x_lo - r < x < x_hi + r
+            and y_lo - r < y < y_hi + r)
 
 
 def _target_zone(x: float, y: float, obj: ObjectSpec, receptacles: dict[str, tuple[float, float]],
