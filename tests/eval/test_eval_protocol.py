@@ -46,3 +46,29 @@ def test_defaults_follow_the_paper():
     protocol = TrainingEvalProtocol(SUITE)
     assert [e for e in range(1, 13) if protocol.due(e)] == [4, 8, 12]
     assert protocol.summary()["best_k_mean"] is None
+
+
+def test_train_cli_runs_the_protocol_after_epochs(tmp_path):
+    """`mrest train --eval-every 1` evaluates the live policy after each epoch during training."""
+    import json
+
+    from mrest.cli import main
+    from mrest.data.synthetic import write_synthetic_dataset
+    from mrest.models.vlm.tiny_clip import save_tiny_clip
+
+    clip = save_tiny_clip(tmp_path / "clip", image_size=32, patch_size=8)
+    data = write_synthetic_dataset(tmp_path / "data", episodes=2, seconds=0.5, image_hw=(32, 32))
+    out = tmp_path / "run"
+    tiny = ["vlm.backend=hf-clip", f"vlm.path={clip}", "train.epochs=2",
+            "train.steps_per_epoch=1", "train.batch_size=8", "policy.image_size=32",
+            "policy.wrist_image_size=32", "policy.wrist_widths=8,16", "policy.wrist_blocks=1,1",
+            "policy.wrist_stem_pool=false", "policy.width=32", "policy.heads=4",
+            "policy.ff_dim=64", "policy.fusion_layers=1", "policy.head_hidden=32"]
+    args = ["train", "--data", str(data), "--out", str(out), "--quiet", "--eval-every", "1",
+            "--eval-episodes", "1", "--eval-best-k", "1"]
+    for o in tiny:
+        args += ["--set", o]
+    assert main(args) == 0
+    summary = json.loads((out / "protocol" / "protocol.json").read_text())
+    assert [e["epoch"] for e in summary["evaluations"]] == [1, 2]
+    assert summary["best_k"] == 1 and summary["best_k_mean"] is not None

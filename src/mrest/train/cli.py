@@ -25,6 +25,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--print-config", action="store_true",
                    help="print the resolved config as JSON and exit")
     p.add_argument("--quiet", action="store_true", help="no progress bar or log lines")
+    p.add_argument("--eval-every", type=int, default=0, metavar="N",
+                   help="the paper's protocol: evaluate on the train tasks every N epochs "
+                        "(paper: 4; 0 = off) and report the mean of the best --eval-best-k")
+    p.add_argument("--eval-episodes", type=int, default=20, metavar="K",
+                   help="rollouts per task at each protocol evaluation (paper: 20)")
+    p.add_argument("--eval-best-k", type=int, default=5, metavar="K",
+                   help="protocol summary: mean of the K best mean-success values (paper: 5)")
     p.set_defaults(func=run)
 
 
@@ -52,12 +59,29 @@ def run(args: argparse.Namespace) -> int:
     from mrest.models.vlm.hf_clip import VLMWeightsNotFound
     from mrest.train.loop import train
 
+    epoch_end, protocol = None, None
+    if args.eval_every > 0:
+        from mrest.data.store import Dataset
+        from mrest.eval.protocol import TrainingEvalConfig, TrainingEvalProtocol
+
+        suite = Dataset.open(args.data, validate=False).suite.get("name", "")
+        protocol = TrainingEvalProtocol(
+            suite, TrainingEvalConfig(every_epochs=args.eval_every,
+                                      episodes_per_task=args.eval_episodes,
+                                      best_k=args.eval_best_k),
+            out_dir=Path(args.out) / "protocol")
+
+        def epoch_end(done: int, policy) -> None:
+            protocol.maybe_evaluate(done, policy, final=done == cfg.train.epochs)
     try:
-        res = train(cfg, args.data, args.out, resume=not args.no_resume, quiet=args.quiet)
+        res = train(cfg, args.data, args.out, resume=not args.no_resume, quiet=args.quiet,
+                    epoch_end=epoch_end)
     except (DatasetError, VLMWeightsNotFound) as e:
         raise UserError(str(e)) from None
     if not args.quiet:
         print(json.dumps({"checkpoint": str(res.checkpoint), "epochs": res.epochs_done,
                           "steps": res.steps, "loss": res.last_loss,
                           "samples_per_s": round(res.samples_per_s, 1)}))
+        if protocol is not None:
+            print(json.dumps({"protocol": protocol.summary()}, default=str))
     return 0

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -77,11 +78,14 @@ def open_cache(cfg: Config, out: Path, ds: Dataset, policy: MResTPolicy, tdata: 
 
 def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = True,
           stop_after_epoch: int | None = None, quiet: bool = False,
-          progress: bool = True) -> TrainResult:
+          progress: bool = True,
+          epoch_end: Callable[[int, MResTPolicy], None] | None = None) -> TrainResult:
     """Train (or resume) a run in ``out``; returns where the checkpoint is.
 
     ``stop_after_epoch`` ends the process early after that many epochs (as an interruption
     would), leaving a checkpoint that ``resume`` continues from as if nothing happened.
+    ``epoch_end(epochs_done, policy)`` runs after each epoch's checkpoint (the paper's
+    evaluation protocol hooks in here: ``mrest.eval.protocol.TrainingEvalProtocol``).
     """
     t = cfg.train
     if t.num_threads:
@@ -151,6 +155,8 @@ def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = True,
             done = epoch + 1
             if done % t.ckpt_every_epochs == 0 or done == t.epochs or done == stop_after_epoch:
                 _save(ckpt_dir, policy, cfg, vlm_build, ds, done, step, history, opt, sched)
+            if epoch_end is not None:
+                epoch_end(done, policy)
             if stop_after_epoch is not None and done >= stop_after_epoch:
                 break
     finally:
