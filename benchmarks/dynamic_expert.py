@@ -33,6 +33,9 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--rates", default="75,20,5", help="expert update rates (Hz); 75 = full")
     p.add_argument("--seed", type=int, default=0, help="first episode seed")
     p.add_argument("--image-size", type=int, default=16)
+    p.add_argument("--window-rates", default="",
+                   help="also run these rates with a force-torque history window: the expert "
+                        "sees every FT sample since its previous update, not just the latest")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                    help="override a config field for a what-if run: expert.dash_speed=0.7, "
                         "task.block_mass=0.06, ball.gripper_kp=250 (values are JSON)")
@@ -57,13 +60,17 @@ def main(argv: list[str] | None = None) -> dict:
     seeds = list(range(args.seed, args.seed + args.episodes))
     out: dict = {"benchmark": "dynamic_expert", "episodes": args.episodes,
                  "seeds": [seeds[0], seeds[-1]], "overrides": args.set, "rates": {}}
-    for rate in (float(r) for r in args.rates.split(",")):
+    runs = [(float(r), False) for r in args.rates.split(",") if r]
+    runs += [(float(r), True) for r in args.window_rates.split(",") if r]
+    for rate, window in runs:
         t0 = time.perf_counter()
         hz = None if rate >= env.control_hz else rate
-        eps = [run_expert_episode(env, DynamicEnvExpert(cfg, update_hz=hz), s) for s in seeds]
+        eps = [run_expert_episode(env, DynamicEnvExpert(cfg, update_hz=hz, ft_window=window), s)
+               for s in seeds]
+        key = f"{rate:g}" + ("+ft_window" if window else "")
         delays = [1e3 * (e.detected_s - e.first_contact_s) for e in eps
                   if e.detected_s is not None and e.first_contact_s is not None]
-        out["rates"][f"{rate:g}"] = {
+        out["rates"][key] = {
             "success_rate": float(np.mean([e.success for e in eps])),
             "n_success": int(sum(e.success for e in eps)),
             "robot_fell": int(sum(e.robot_fell for e in eps)),
@@ -74,9 +81,10 @@ def main(argv: list[str] | None = None) -> dict:
             "failed_seeds": [e.seed for e in eps if not e.success],
             "wall_s": round(time.perf_counter() - t0, 1),
         }
-        print(json.dumps({"rate": rate, **out["rates"][f"{rate:g}"]}), flush=True)
-    out["ratio_75_over_20"] = (out["rates"].get("75", {}).get("success_rate", 0.0)
-                               / max(out["rates"].get("20", {}).get("success_rate", 0.0), 1e-9))
+        print(json.dumps({"rate": key, **out["rates"][key]}), flush=True)
+    full, slow = (out["rates"].get(k, {}).get("success_rate") for k in ("75", "20"))
+    if full is not None and slow is not None:
+        out["success_gap_75_minus_20"] = full - slow
     print(json.dumps(out))
     env.close()
     return out

@@ -38,10 +38,10 @@ def test_contact_is_only_watched_while_cruising_in_the_guarded_move():
     ex.phase, ex._phase_t = Phase.APPROACH, 0.0
     assert not ex.in_contact(obs(0.1, 20.0))  # a big force outside the guarded move
     ex.phase, ex._phase_t = Phase.DASH, 1.0
-    assert not ex.in_contact(obs(1.02, 20.0))  # still ramping up: own acceleration
-    assert not ex.in_contact(obs(1.1, 0.1))  # tare taken here
-    assert not ex.in_contact(obs(1.12, 0.1 + 0.9 * ex.cfg.contact_force))
-    assert ex.in_contact(obs(1.13, 0.1 + 1.1 * ex.cfg.contact_force))
+    assert not ex.in_contact(obs(1.1, 20.0))  # still ramping up: own acceleration
+    assert not ex.in_contact(obs(1.15, 0.1))  # tare taken here
+    assert not ex.in_contact(obs(1.16, 0.1 + 0.9 * ex.cfg.contact_force))
+    assert ex.in_contact(obs(1.17, 0.1 + 1.1 * ex.cfg.contact_force))
 
 
 def test_rate_limited_expert_updates_only_at_its_rate(env):

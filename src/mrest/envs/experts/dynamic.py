@@ -33,8 +33,11 @@ class DynamicExpertConfig:
     contact_force: float = 1.5
     """Deviation of the wrist force from its tare that counts as contact (N)."""
     dash_ramp_s: float = 0.08
-    """The guarded move ramps up to ``dash_speed`` over this time, then tares the sensor and
-    starts watching for contact (the hand's own acceleration would read as a force)."""
+    """The guarded move ramps up to ``dash_speed`` over this time (s)."""
+    arm_after_s: float = 0.14
+    """The guarded move tares the sensor and starts watching for contact this long after it
+    began (s): after the ramp and its last velocity step even at 5-20 Hz updates, since the
+    hand's own acceleration reads as a force."""
     grasp_s: float = 0.12
     """Time between closing the gripper and starting to lift (s)."""
     lift_speed: float = 0.25
@@ -75,6 +78,11 @@ class ExpertObservation:
     """(3,) world ball-centre position (m)."""
     target_block_pos: np.ndarray
     """(3,) world centre of the block named by the instruction (m); privileged."""
+    force_torque_window: np.ndarray | None = None
+    """(K, 6) every force-torque sample since the previous update, if the caller keeps a
+    history window (a stage with ``history``); None: only the latest sample is seen."""
+    force_torque_window_t_s: np.ndarray | None = None
+    """(K,) capture times of :attr:`force_torque_window` (s)."""
 
 
 class DynamicExpert:
@@ -98,12 +106,18 @@ class DynamicExpert:
 
     def in_contact(self, obs: ExpertObservation) -> bool:
         """Guarded-move contact test: only while cruising, against the tare taken then."""
-        if self.phase is not Phase.DASH or obs.t_s - self._phase_t < self.cfg.dash_ramp_s:
+        armed_at = self._phase_t + self.cfg.arm_after_s
+        if self.phase is not Phase.DASH or obs.t_s < armed_at:
             return False
         force = obs.force_torque[:3]
         if self._tare is None:
             self._tare = force.copy()
-        return bool(np.linalg.norm(force - self._tare) > self.cfg.contact_force)
+        window = force[None]
+        if obs.force_torque_window is not None and obs.force_torque_window_t_s is not None:
+            armed = obs.force_torque_window_t_s >= armed_at
+            window = np.concatenate([obs.force_torque_window[armed, :3], window])
+        dev = np.linalg.norm(window - self._tare, axis=1).max()
+        return bool(dev > self.cfg.contact_force)
 
     def act(self, obs: ExpertObservation) -> np.ndarray:
         c = self.cfg

@@ -72,7 +72,7 @@ class BallbotConfig:
     pushed above its centre of mass tips instead of sliding."""
     ee_offset: float = 0.025
     """Distance from the wrist (palm plane) to the grasp point between the fingertips (m)."""
-    turret_pitch_deg: float = 66.0
+    turret_pitch_deg: float = 68.0
     """Downward pitch of the turret camera (degrees): it sees the floor just ahead of the
     robot, so blocks a metre away are above its view until the robot is close."""
     turret_fovy_deg: float = 50.0
@@ -110,7 +110,7 @@ def robot_xml(cfg: BallbotConfig, start_xy: tuple[float, float] = (0.0, 0.0)) ->
         <body name="turret" pos="0 0 {th + 0.1}">
           <geom name="turret" type="box" size="0.07 0.09 0.05" mass="0.8" material="dark"
                 contype="0" conaffinity="0"/>
-          <camera name="turret" pos="0.075 0 0" xyaxes="{cam_xy}"
+          <camera name="turret" pos="0.13 0 -0.02" xyaxes="{cam_xy}"
                   fovy="{cfg.turret_fovy_deg}"/>
         </body>
         <body name="shoulder" pos="{tr} 0 {sh}">

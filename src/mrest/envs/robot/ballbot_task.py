@@ -85,8 +85,8 @@ class DynamicTaskConfig:
     """Balance controller weights."""
 
 
-THIRD_PERSON_POS = (-0.4, -1.75, 1.3)
-THIRD_PERSON_TARGET = (-0.45, 0.0, 0.45)
+THIRD_PERSON_POS = (-0.45, -2.05, 1.45)
+THIRD_PERSON_TARGET = (-0.5, 0.0, 0.55)
 """The static camera looks across the robot's path at the table from the side."""
 
 

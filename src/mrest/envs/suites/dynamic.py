@@ -42,6 +42,8 @@ from mrest.envs.suites import SuiteInfo
 from mrest.streams import StageSpec, StreamKind, StreamSpec
 
 ENV_ID = "mrest/Dynamic-v0"
+FT_HISTORY = 64
+"""Force-torque samples kept for ``privileged_state()["force_torque_recent"]`` (256 ms)."""
 SUITE_NAME = "dynamic"
 TASKS = ("pick_block",)
 """One task; the instruction names the block's colour ("pick up the red block")."""
@@ -155,7 +157,11 @@ class DynamicEnv(MultiRateEnv):
         self._renderer: Any = None
         self._last_ft = np.zeros(6, dtype=np.float32)
         self._last_ft_t_ns = -1
+        # the last FT_HISTORY force-torque samples, for experts with a history window
+        self._ft_recent = np.zeros((FT_HISTORY, 6), dtype=np.float32)
+        self._ft_recent_t = np.full(FT_HISTORY, -1, dtype=np.int64)
         self._success_since_ns: int | None = None
+        self._first_touch_ns: int | None = None
 
     # ------------------------------------------------------------------ episode
 
@@ -165,13 +171,19 @@ class DynamicEnv(MultiRateEnv):
         self.instruction = self.layout.instruction
         self._last_ft = self.sim.force_torque().astype(np.float32)
         self._last_ft_t_ns = 0
+        self._ft_recent[:] = 0.0
+        self._ft_recent_t[:] = -1
         self._success_since_ns = None
+        self._first_touch_ns = None
 
     def _set_action(self, action: np.ndarray) -> None:
         self.sim.command(action[0:3], action[3:5], (float(action[5]) + 1.0) / 2.0)
 
     def _physics_step(self, fresh: bool) -> None:
         self.sim.physics_step()
+        # ground truth for the benchmarks, at physics resolution (readouts are start-of-step)
+        if self._first_touch_ns is None and self.sim.hand_touches(self.layout.target):
+            self._first_touch_ns = self.grid_time_ns(self._n)
 
     def _refresh(self) -> None:
         self.sim.forward()
@@ -180,6 +192,9 @@ class DynamicEnv(MultiRateEnv):
         if stream == "force_torque":
             self._last_ft = self.sim.force_torque().astype(np.float32)
             self._last_ft_t_ns = self.grid_time_ns(self._n)
+            self._ft_recent = np.roll(self._ft_recent, -1, axis=0)
+            self._ft_recent_t = np.roll(self._ft_recent_t, -1)
+            self._ft_recent[-1], self._ft_recent_t[-1] = self._last_ft, self._last_ft_t_ns
             return self._last_ft
         if stream == "proprio":
             return self._proprio()
@@ -222,12 +237,16 @@ class DynamicEnv(MultiRateEnv):
             "t_s": self.time_ns / 1e9,
             "force_torque": self._last_ft.copy(),
             "force_torque_t_ns": self._last_ft_t_ns,
+            "force_torque_recent": self._ft_recent.copy(),
+            "force_torque_recent_t_ns": self._ft_recent_t.copy(),
             "ee_pos": s.ee_pos(), "ball_pos": s.ball_pos(), "base_vel": s.base_vel(),
             "tilt": s.tilt(), "gripper_width": s.gripper_width(),
             "block_pos": np.stack([s.block_pos(0), s.block_pos(1)]),
             "block_tilt_deg": np.array([s.block_tilt_deg(0), s.block_tilt_deg(1)]),
             "target": target, "target_block_pos": s.block_pos(target),
             "hand_touches_target": s.hand_touches(target),
+            "first_touch_s": (None if self._first_touch_ns is None
+                              else self._first_touch_ns / 1e9),
             "robot_fell": s.fallen(),
         }
 
