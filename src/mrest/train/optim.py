@@ -13,7 +13,8 @@ def make_optimizer(params: list[torch.nn.Parameter], lr: float, weight_decay: fl
     decay = [p for p in params if p.dim() >= 2]
     no_decay = [p for p in params if p.dim() < 2]
     return torch.optim.AdamW([{"params": decay, "weight_decay": weight_decay},
-                              {"params": no_decay, "weight_decay": 0.0}], lr=lr)
+                              {"params": no_decay, "weight_decay": 0.0}], lr=lr,
+                             foreach=True)
 
 
 def warmup_cosine(step: int, warmup_steps: int, total_steps: int) -> float:
