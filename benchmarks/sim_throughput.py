@@ -2,13 +2,13 @@
 
 Runs scripted-expert episodes exactly as ``mrest collect`` records them (both cameras at 30 Hz,
 force-torque and proprioception at 250 Hz, cpu preset, every sample copied out), without the disk
-writes, pinned to one CPU with single-threaded software GL. Reports sim seconds per wall second
-(resets included) and, side by side in the same run, the same episodes with the cameras blanked
-(physics + control only), so the rendering share is visible. Both wall-clock and CPU-time real-time
-factors are reported, with the load average: the 2-core dev box is shared, and under load the
-wall-clock figure mostly measures waiting for a core.
+writes, pinned to one CPU, software GL rasterising in the calling thread (``LP_NUM_THREADS=0``).
+Reports sim seconds per wall second (resets included) and, side by side in the same run, the same
+episodes with the cameras blanked (physics + control only), so the rendering share is visible.
+Both wall-clock and CPU-time real-time factors are reported, with the load average: the 2-core
+dev box is shared, and under load the wall-clock figure mostly measures waiting for a core.
 
-    nice -n 10 .venv/bin/python benchmarks/sim_throughput.py --episodes 6
+    nice -n 10 .venv/bin/python benchmarks/sim_throughput.py --episodes 10
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import json
 import os
 import time
 
-os.environ.setdefault("LP_NUM_THREADS", "1")  # llvmpipe: one rasteriser thread on one core
+os.environ.setdefault("LP_NUM_THREADS", "0")  # llvmpipe rasterises in the calling thread
 
 
 def _run(episodes: int, seed: int, **env_kwargs) -> dict:

@@ -111,7 +111,7 @@ def _worker_init(suite: str, split: str, env_kwargs: dict[str, Any],
                  one_thread: bool = False) -> None:
     if one_thread:  # K workers on K cores: no extra BLAS / software-GL raster threads each
         os.environ.setdefault("OMP_NUM_THREADS", "1")
-        os.environ.setdefault("LP_NUM_THREADS", "1")
+        os.environ.setdefault("LP_NUM_THREADS", "0")  # llvmpipe: rasterise in this thread
     import mrest.envs  # noqa: F401  (MUJOCO_GL before mujoco)
     from mrest.envs.suites import make_env, make_expert
 
