@@ -236,15 +236,14 @@ def compensated_wrench(model, data, h: PandaHandles) -> np.ndarray:
     gravity wrench leaves contact forces (plus small inertial terms while accelerating), so the
     reading is about 0 in free space, like a tared real F/T sensor with load compensation.
     """
-    raw_f = data.sensordata[h.force_adr:h.force_adr + 3]
-    raw_t = data.sensordata[h.torque_adr:h.torque_adr + 3]
-    rot = data.site_xmat[h.ft_site].reshape(3, 3)  # sensor frame -> world
-    weight = model.body_subtreemass[h.hand_body] * model.opt.gravity  # (3,) world, N
-    a = data.subtree_com[h.hand_body] - data.site_xpos[h.ft_site]
-    # At rest in free space MuJoCo reports raw = R^T(-weight) and R^T(a x -weight); subtract.
-    moment = np.array([a[1] * weight[2] - a[2] * weight[1], a[2] * weight[0] - a[0] * weight[2],
-                       a[0] * weight[1] - a[1] * weight[0]])  # a x weight, without np.cross
+    sd = data.sensordata
+    rot_t = data.site_xmat[h.ft_site].reshape(3, 3).T  # world -> sensor frame
+    wx, wy, wz = (model.body_subtreemass[h.hand_body] * model.opt.gravity).tolist()  # N
+    ax, ay, az = (data.subtree_com[h.hand_body] - data.site_xpos[h.ft_site]).tolist()
+    # At rest in free space MuJoCo reports raw = R^T(-w) and R^T(a x -w); add them back.
+    # (Scalar maths: numpy is slow on 3-vectors, and this runs at 250 Hz.)
+    moment = (ay * wz - az * wy, az * wx - ax * wz, ax * wy - ay * wx)
     out = np.empty(6, np.float32)
-    out[:3] = raw_f + rot.T @ weight
-    out[3:] = raw_t + rot.T @ moment
+    out[:3] = sd[h.force_adr:h.force_adr + 3] + np.dot(rot_t, (wx, wy, wz))
+    out[3:] = sd[h.torque_adr:h.torque_adr + 3] + np.dot(rot_t, moment)
     return out
