@@ -63,8 +63,7 @@ class TrainData:
         return out
 
     def _has_action(self, index: int) -> bool:
-        slot, k = self.sampler._locate_slot(index)
-        return bool(self.sampler._action_idx[slot][k] >= 0)
+        return self.sampler.action_index(index) >= 0
 
     @property
     def num_items(self) -> int:

@@ -29,7 +29,6 @@ import numpy as np
 import torch
 from safetensors.torch import load_file, save_file
 
-from mrest.data import layout
 from mrest.data.store import Dataset
 from mrest.models.policy import MResTPolicy
 
@@ -50,10 +49,7 @@ def cache_key(policy: MResTPolicy) -> dict[str, Any]:
 
 def episode_content_key(ds: Dataset, episode: int, stream: str) -> str:
     """Hash of one episode's stored samples of ``stream`` (crc32 of every chunk and times)."""
-    doc = json.loads((Path(ds.path) / layout.META_FILE).read_text())
-    ext = doc["episodes"][episode]["streams"][stream]
-    return _sha({"spec": ds.streams[stream].to_dict(), "length": ext["length"],
-                 "crc_t": ext["crc_t"], "crc_data": ext["crc_data"]})
+    return _sha({"spec": ds.streams[stream].to_dict(), **ds.stored_checksums(episode, stream)})
 
 
 class FeatureCache:
