@@ -31,11 +31,14 @@ def _summary(report: dict) -> str:
     m = report["metrics"]
     held, seen = m["heldout_pairs"], m["seen_pairs"]
     r, rp = held["retrieval"], held["retrieval_paraphrase"]
+    rph = held["retrieval_paraphrase_phrasing_only"]
     return "\n".join([
         f"held-out colour x shape pairs, gallery {r['gallery']} (chance {r['chance']:.3f}):",
         f"  retrieval top-1 image->text {r['image_to_text_top1']:.3f}  "
         f"text->image {r['text_to_image_top1']:.3f}",
-        f"  paraphrased captions        {rp['image_to_text_top1']:.3f}  "
+        f"  held-out phrasing only      {rph['image_to_text_top1']:.3f}  "
+        f"text->image {rph['text_to_image_top1']:.3f}",
+        f"  + held-out synonyms         {rp['image_to_text_top1']:.3f}  "
         f"text->image {rp['text_to_image_top1']:.3f}",
         f"  colour-swap binding {held['binding_colour_swap']['accuracy']:.3f}  "
         f"relation-flip {held['binding_relation_flip']['accuracy']:.3f} (chance 0.5)",
