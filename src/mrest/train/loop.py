@@ -189,6 +189,7 @@ def _save(ckpt_dir: Path, policy: MResTPolicy, cfg: Config, vlm_build: dict[str,
         "epoch": epoch, "step": step,
         "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
         "torch_rng": torch.get_rng_state(),
+        "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
         "history": [dict(h) for h in history],
     }
     progress = {"epoch": epoch, "step": step, "history": history,
@@ -208,6 +209,8 @@ def _restore(state: dict[str, Any], ckpt_dir: Path, policy: MResTPolicy,
     opt.load_state_dict(state["optimizer"])
     sched.load_state_dict(state["scheduler"])
     torch.set_rng_state(state["torch_rng"])
+    if state.get("cuda_rng") and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda_rng"])
     return int(state["epoch"]), int(state["step"]), list(state.get("history", []))
 
 
