@@ -44,11 +44,15 @@ def test_registry_is_not_empty():
     assert "coarse" in SUITES
 
 
-def test_check_env(suite_env):
+def test_check_env_on_the_registered_id(suite_env):
     from gymnasium.utils.env_checker import check_env
 
-    _, env = suite_env
-    check_env(env, skip_render_check=True)
+    name, _ = suite_env
+    env = gym.make(SUITES[name].env_id)  # as users make it, wrappers included
+    try:
+        check_env(env, skip_render_check=True)
+    finally:
+        env.close()
 
 
 def test_reset_has_one_sample_of_every_stream_at_t0(suite_env):
