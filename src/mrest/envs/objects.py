@@ -381,11 +381,11 @@ def add_object_geoms(body, spec, obj: ObjectSpec, contact: dict | None = None,
 class CameraSpec:
     """A fixed camera looking from ``pos`` at ``lookat`` (world frame, metres)."""
 
-    pos: tuple[float, float, float] = (1.1, 0.0, 0.55)
+    pos: tuple[float, float, float] = (1.0, 0.0, 0.72)
     """Camera position."""
-    lookat: tuple[float, float, float] = (0.5, 0.0, 0.05)
+    lookat: tuple[float, float, float] = (0.46, 0.0, 0.0)
     """Point the optical axis passes through."""
-    fovy: float = 42.0
+    fovy: float = 46.0
     """Vertical field of view in degrees."""
 
 
