@@ -51,6 +51,9 @@ class CropGeometry:
             vals = sorted({round(i * self.max_offset / max(1, side - 1)) for i in range(side)})
             grid = [(y, x) for y in vals for x in vals if (y, x) != self.center]
             if len(grid) + 1 >= count or len(vals) == self.max_offset + 1:
+                # corners first, then edges: small subsets stay symmetric about the centre
+                ends = (0, self.max_offset)
+                grid.sort(key=lambda o: -((o[0] in ends) + (o[1] in ends)))
                 return ([self.center] + grid)[:count]
             side += 1
 
