@@ -156,8 +156,10 @@ def preset(name: str) -> Config:
                                 width=64, fusion_layers=2, heads=4, ff_dim=128, dropout=0.0,
                                 head_hidden=256),
             augment=AugmentConfig(third_person_offsets=5),
+            # one intra-op thread: on a busy 2-core box two threads ran ~14x slower (spinning
+            # OpenMP workers), and at these sizes a second thread gains little when idle
             train=TrainConfig(epochs=8, batch_size=64, lr=1e-3, warmup_epochs=1.0,
-                              steps_per_epoch=None, log_every_steps=20),
+                              steps_per_epoch=None, log_every_steps=20, num_threads=1),
         )
     raise ValueError(f"unknown preset {name!r}; known: paper, cpu")
 
