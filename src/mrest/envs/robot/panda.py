@@ -38,6 +38,10 @@ Q_HOME = np.array([0.0, -0.298, 0.0, -2.375, 0.0, 0.507, 0.0])
 TCP_DOWN = np.diag([1.0, -1.0, -1.0])
 """TCP orientation with the gripper pointing down and fingers closing along world y."""
 
+ARM_VISUAL_GROUP = 2
+"""Geom group of the arm links' visuals (hand and fingers: group 1); the wrist camera, which
+never sees the arm, skips this group."""
+
 _MESHES = ("link0", "link1", "link2", "link3", "link4", "link5", "link6", "link7", "hand")
 
 
@@ -61,7 +65,7 @@ def _link(i: int, pos: str, orient: str, joint_range: str, mass: float, damping:
     return f"""
     <body name="panda_link{i}" pos="{pos}" {orient}>
       <joint name="panda_joint{i}" range="{joint_range}" damping="{damping}"/>
-      <geom class="viz" mesh="{viz}_link{i}"/>
+      <geom class="viz" mesh="{viz}_link{i}" group="{ARM_VISUAL_GROUP}"/>
       {col}
       {inner}
     </body>"""
@@ -149,7 +153,7 @@ def panda_xml(visual: str = "hull") -> str:
   </default>
   <worldbody>
     <body name="panda_link0">
-      <geom class="viz" mesh="{viz}_link0"/>
+      <geom class="viz" mesh="{viz}_link0" group="{ARM_VISUAL_GROUP}"/>
       {chain}
     </body>
   </worldbody>

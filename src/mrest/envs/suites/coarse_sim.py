@@ -10,6 +10,7 @@ import numpy as np
 from mrest.envs.render import MultiCameraRenderer
 from mrest.envs.robot.osc import OperationalSpaceController
 from mrest.envs.robot.panda import (
+    ARM_VISUAL_GROUP,
     FINGER_MAX,
     Q_HOME,
     TCP_DOWN,
@@ -115,7 +116,8 @@ class CoarseSim:
                 self._renderer = MultiCameraRenderer(self.model)
             views = [("third_person", *self.cfg.third_person_size),
                      ("wrist", *self.cfg.wrist_size)]
-            self._frames = (self._epoch, self._renderer.render_many(self.data, views))
+            self._frames = (self._epoch, self._renderer.render_many(
+                self.data, views, skip_groups={"wrist": (ARM_VISUAL_GROUP,)}))
         return self._frames[1]
 
     def render_camera(self, camera: str, height: int, width: int) -> np.ndarray:
