@@ -38,7 +38,9 @@ def test_contact_is_only_watched_while_cruising_in_the_guarded_move():
     ex.phase, ex._phase_t = Phase.APPROACH, 0.0
     assert not ex.in_contact(obs(0.1, 20.0))  # a big force outside the guarded move
     ex.phase, ex._phase_t = Phase.DASH, 1.0
-    assert not ex.in_contact(obs(1.1, 20.0))  # still ramping up: own acceleration
+    assert not ex.in_contact(obs(1.05, 20.0))  # still ramping up: own acceleration
+    ex._cruise_t = 1.08  # full speed commanded here
+    assert not ex.in_contact(obs(1.12, 20.0))  # settling after the last velocity step
     assert not ex.in_contact(obs(1.15, 0.1))  # tare taken here
     assert not ex.in_contact(obs(1.16, 0.1 + 0.9 * ex.cfg.contact_force))
     assert ex.in_contact(obs(1.17, 0.1 + 1.1 * ex.cfg.contact_force))

@@ -34,10 +34,9 @@ class DynamicExpertConfig:
     """Deviation of the wrist force from its tare that counts as contact (N)."""
     dash_ramp_s: float = 0.08
     """The guarded move ramps up to ``dash_speed`` over this time (s)."""
-    arm_after_s: float = 0.14
+    cruise_settle_s: float = 0.06
     """The guarded move tares the sensor and starts watching for contact this long after it
-    began (s): after the ramp and its last velocity step even at 5-20 Hz updates, since the
-    hand's own acceleration reads as a force."""
+    commanded full speed (s): the hand's own acceleration reads as a force."""
     grasp_s: float = 0.12
     """Time between closing the gripper and starting to lift (s)."""
     lift_speed: float = 0.25
@@ -96,6 +95,7 @@ class DynamicExpert:
         self.phase = Phase.APPROACH
         self._tare: np.ndarray | None = None
         self._phase_t = 0.0
+        self._cruise_t: float | None = None
         self._grasp_z = 0.0
         self.contact_t: float | None = None
         """Observation time at which contact was detected (None before)."""
@@ -106,8 +106,10 @@ class DynamicExpert:
 
     def in_contact(self, obs: ExpertObservation) -> bool:
         """Guarded-move contact test: only while cruising, against the tare taken then."""
-        armed_at = self._phase_t + self.cfg.arm_after_s
-        if self.phase is not Phase.DASH or obs.t_s < armed_at:
+        if self.phase is not Phase.DASH or self._cruise_t is None:
+            return False
+        armed_at = self._cruise_t + self.cfg.cruise_settle_s
+        if obs.t_s < armed_at:
             return False
         force = obs.force_torque[:3]
         if self._tare is None:
@@ -141,6 +143,8 @@ class DynamicExpert:
         if self.phase is Phase.DASH:
             lateral = c.kp_ee * (np.array([block[1], grasp_z]) - obs.ee_pos[1:])
             ramp = min(1.0, (obs.t_s - self._phase_t) / c.dash_ramp_s)
+            if ramp >= 1.0 and self._cruise_t is None:
+                self._cruise_t = obs.t_s  # full speed is commanded from this update on
             ee_vel = np.array([c.dash_speed * ramp, *np.clip(lateral, -0.1, 0.1)])
         if self.phase is Phase.GRASP:
             base_vel = np.zeros(2)
