@@ -8,7 +8,7 @@ import argparse
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "pretrain-vlm",
-        help="pretrain the offline mini VLM on rendered scenes (default: ~10 min on 2 cores)",
+        help="pretrain the offline mini VLM on rendered scenes (default: minutes on 2 cores)",
         description="Render a broad caption corpus from the object library, train the mini "
                     "image tower contrastively against the frozen MiniLM text encoder, "
                     "evaluate on held-out colour x shape combinations and paraphrases, and "
