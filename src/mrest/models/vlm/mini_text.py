@@ -9,6 +9,7 @@ normalisation (the sentence-transformers recipe for this model). The encoder is 
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.metadata
 import importlib.resources
@@ -35,15 +36,20 @@ def minilm_dir() -> Path:
     return path
 
 
-def minilm_identity() -> dict[str, str]:
-    """Which text encoder this is: package version and hash of its weight file."""
+@functools.lru_cache(maxsize=1)
+def _minilm_identity() -> tuple[tuple[str, str], ...]:
     weights = minilm_dir() / "model.safetensors"
     h = hashlib.sha256()
     with open(weights, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
-    return {"package": TEXT_DIST, "version": importlib.metadata.version(TEXT_DIST),
-            "weights_sha256": h.hexdigest()[:16]}
+    return (("package", TEXT_DIST), ("version", importlib.metadata.version(TEXT_DIST)),
+            ("weights_sha256", h.hexdigest()[:16]))
+
+
+def minilm_identity() -> dict[str, str]:
+    """Which text encoder this is: package version and hash of its weight file (cached)."""
+    return dict(_minilm_identity())
 
 
 class MiniLMTextEncoder:
