@@ -34,9 +34,27 @@ def resolve_backend(vlm: VLMConfig) -> tuple[str, dict[str, Any]]:
 
 
 def build_vlm(vlm: VLMConfig) -> tuple[VLMBackbone, dict[str, Any]]:
-    """The backbone and the resolved ``{"backend", "kwargs"}`` that rebuilds it."""
+    """The backbone and the resolved ``{"backend", "kwargs", "resolved_path"}`` that rebuilds
+    it; ``resolved_path`` pins the weights a default (path-less) build picked, so a checkpoint
+    still finds them after a newer default build ships."""
     backend, kwargs = resolve_backend(vlm)
-    return build_backbone(backend, **kwargs), {"backend": backend, "kwargs": kwargs}
+    backbone = build_backbone(backend, **kwargs)
+    return backbone, {"backend": backend, "kwargs": kwargs,
+                      "resolved_path": _resolved_weights_path(backend, kwargs, backbone)}
+
+
+def _resolved_weights_path(backend: str, kwargs: dict[str, Any], backbone: VLMBackbone
+                           ) -> str | None:
+    if "path" in kwargs:
+        return str(kwargs["path"])
+    if backend == "mini":
+        try:
+            from mrest.models.vlm.mini import ensure_mini_backbone
+
+            return str(ensure_mini_backbone(build_if_missing=False).path)
+        except Exception:  # noqa: BLE001 - only a hint for loading
+            return None
+    return None
 
 
 def suite_stages(suite: dict[str, Any], streams: dict[str, StreamSpec]) -> tuple[StageSpec, ...]:

@@ -113,12 +113,13 @@ def load_policy(path: str | os.PathLike, map_location: str | torch.device = "cpu
     cfg = Config.from_dict(doc["config"])
     streams = {d["name"]: StreamSpec.from_dict(d) for d in doc["streams"]}
     stages = tuple(StageSpec.from_dict(d) for d in doc["stages"])
-    kwargs = dict(doc["vlm"].get("kwargs", {}))
-    if vlm_path is not None:
-        kwargs["path"] = vlm_path
-    backbone = build_backbone(doc["vlm"]["backend"], **kwargs)
+    backbone = _rebuild_backbone(doc["vlm"], vlm_path)
     finetuned = bool(cfg.vlm.finetune)
     want = doc["vlm"]["identity"]["weights_sha256"]
+    if not finetuned and backbone.identity()["weights_sha256"] != want:
+        pinned = doc["vlm"].get("resolved_path")
+        if vlm_path is None and pinned and Path(pinned).is_dir():
+            backbone = _rebuild_backbone(doc["vlm"], pinned)
     if not finetuned and backbone.identity()["weights_sha256"] != want:
         raise CheckpointError(
             f"the {doc['vlm']['backend']!r} weights on this machine (hash "
@@ -134,6 +135,13 @@ def load_policy(path: str | os.PathLike, map_location: str | torch.device = "cpu
                               f"unexpected {unexpected[:5]}")
     policy.checkpoint_document = doc
     return policy.to(map_location).eval()
+
+
+def _rebuild_backbone(vlm: dict[str, Any], path: str | None):
+    kwargs = dict(vlm.get("kwargs", {}))
+    if path is not None:
+        kwargs["path"] = path
+    return build_backbone(vlm["backend"], **kwargs)
 
 
 def load_resume_state(path: str | os.PathLike) -> dict[str, Any] | None:
