@@ -27,6 +27,8 @@ class QuickstartConfig:
     """Directory for every artifact (dataset, run, evaluation, report)."""
     episodes: int = 60
     """Expert demonstrations to collect (successful ones; failures are skipped)."""
+    action_noise: float = 0.0
+    """DART noise injection while collecting (fraction of the action bound; 0 = off)."""
     workers: int = 2
     """Worker processes for collection and evaluation."""
     seed: int = 0
@@ -56,6 +58,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", default=d.out, help="output directory (default: %(default)s)")
     p.add_argument("--episodes", type=int, default=d.episodes, help="demonstrations to collect")
     p.add_argument("--workers", type=int, default=d.workers, help="worker processes")
+    p.add_argument("--action-noise", type=float, default=d.action_noise,
+                   help="DART noise injection while collecting (see mrest collect)")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--preset", default=d.preset, choices=("cpu", "paper"))
     p.add_argument("--epochs", type=int, default=None, help="override the preset's epochs")
@@ -72,6 +76,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     heldout = None if str(args.heldout_split).lower() == "none" else args.heldout_split
     cfg = QuickstartConfig(out=args.out, episodes=args.episodes, workers=args.workers,
+                           action_noise=args.action_noise,
                            seed=args.seed, preset=args.preset, epochs=args.epochs,
                            eval_episodes_per_task=args.eval_episodes_per_task,
                            heldout_split=heldout,
@@ -174,7 +179,8 @@ def step_collect(cfg: QuickstartConfig, data_dir: Path) -> dict[str, Any]:
         _say(f"step 1/4 collect: {cfg.episodes} MT-Coarse expert demonstrations -> {data_dir}")
         have = 0
     res = collect(CollectConfig(suite="coarse", episodes=cfg.episodes - have, out=str(data_dir),
-                                split="train", workers=cfg.workers, seed=cfg.seed))
+                                split="train", workers=cfg.workers, seed=cfg.seed,
+                                action_noise=cfg.action_noise))
     ds = Dataset.open(data_dir)
     return {"path": str(data_dir), "episodes": len(ds.episodes), "reused": False,
             "expert_success_rate": res["expert_success_rate"], "attempts": res["attempts"]}

@@ -69,3 +69,23 @@ def test_cli_rejects_bad_input_cleanly(tmp_path, capsys):
     assert main(["collect", "--suite", "nope", "--episodes", "1", "--out",
                  str(tmp_path / "x")]) == 2
     assert main(["replay", str(tmp_path / "missing"), "--out", str(tmp_path / "v.mp4")]) == 2
+
+
+def test_action_noise_perturbs_execution_but_records_the_clean_expert_action(tmp_path):
+    """DART: same seed, noisy execution -> different trajectory; labels are expert actions."""
+    clean = collect(CollectConfig(episodes=1, out=str(tmp_path / "clean"), env_kwargs=FAST),
+                    progress=False)
+    noisy = collect(CollectConfig(episodes=1, out=str(tmp_path / "noisy"), env_kwargs=FAST,
+                                  action_noise=0.3), progress=False)
+    assert clean["written"] == noisy["written"] == 1
+    a, b = Dataset.open(tmp_path / "clean"), Dataset.open(tmp_path / "noisy")
+    assert a.episodes[0].meta["seed"] == b.episodes[0].meta["seed"]
+    assert b.episodes[0].meta["action_noise"] == 0.3
+    pa, pb = a.read(0, "proprio"), b.read(0, "proprio")
+    n = min(len(pa), len(pb))
+    assert not np.allclose(pa[:n, :3], pb[:n, :3], atol=1e-4)  # the executed path differs
+    act = b.read(0, "action")
+    assert np.all(np.abs(act[:, :3]) <= 0.01 + 1e-7)  # labels within the expert's bounds
+    with pytest.raises(ValueError, match="action_noise"):
+        collect(CollectConfig(episodes=1, out=str(tmp_path / "bad"), action_noise=-1.0),
+                progress=False)

@@ -46,6 +46,10 @@ class CollectConfig:
     """Give up after ``episodes * factor + 10`` attempts (a broken expert must not loop)."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     """Extra constructor kwargs of the suite's env (e.g. ``{"preset": "paper"}``)."""
+    action_noise: float = 0.0
+    """DART-style noise injection: the executed motion is the expert's plus Gaussian noise of
+    this std (as a fraction of the action bound per axis); the *recorded* action stays the
+    expert's clean one, so demonstrations show how to recover from small drifts (0 = off)."""
 
 
 @dataclass
@@ -66,8 +70,14 @@ class EpisodeRecord:
     """stream -> (N, *shape) samples."""
 
 
-def record_episode(env: Any, expert: Any, seed: int, attempt: int) -> EpisodeRecord:
-    """Run the expert for one episode and keep every sample of every stream."""
+def record_episode(env: Any, expert: Any, seed: int, attempt: int,
+                   action_noise: float = 0.0) -> EpisodeRecord:
+    """Run the expert for one episode and keep every sample of every stream.
+
+    With ``action_noise > 0`` the env executes a perturbed action (noise seeded by ``seed``)
+    while the recorded ``action`` stream holds the expert's clean action (DART).
+    """
+    perturb = _action_perturber(env, seed, action_noise)
     obs, _ = env.reset(seed=seed)
     expert.reset(env)
     times: dict[str, list[np.ndarray]] = collections.defaultdict(list)
@@ -87,7 +97,7 @@ def record_episode(env: Any, expert: Any, seed: int, attempt: int) -> EpisodeRec
         a = np.asarray(expert.act(env), dtype=np.float32)
         act_t.append(env.time_ns)
         act.append(a)
-        obs, _, term, trunc, info = env.step(a)
+        obs, _, term, trunc, info = env.step(perturb(a))
         keep(obs)
         if term or trunc:
             break
@@ -97,9 +107,30 @@ def record_episode(env: Any, expert: Any, seed: int, attempt: int) -> EpisodeRec
     data_np["action"] = np.stack(act).astype(np.float32)
     success = bool(info["is_success"])
     meta = {**env.episode_meta(), "seed": int(seed), "attempt": int(attempt),
-            "success": success, "expert": type(expert).__name__}
+            "success": success, "expert": type(expert).__name__,
+            "action_noise": float(action_noise)}
     return EpisodeRecord(attempt, int(seed), env.instruction, env.split, env.task, success,
                          int(env.time_ns), meta, times_np, data_np)
+
+
+def _action_perturber(env: Any, seed: int, noise: float):
+    """``a -> a + noise`` on the continuous (motion) dims, clipped to the action space."""
+    if noise < 0:
+        raise ValueError(f"action_noise must be >= 0, got {noise}")
+    if noise == 0:
+        return lambda a: a
+    space = env.action_space
+    low, high = np.asarray(space.low, np.float32), np.asarray(space.high, np.float32)
+    scale = (high - low) / 2 * noise
+    # The last action dim is the gripper command in every suite (delta motion + gripper): it
+    # stays the expert's, since noise there only drops grasps.
+    scale[-1] = 0.0
+    rng = np.random.default_rng([int(seed), 0xDA27])
+
+    def perturb(a: np.ndarray) -> np.ndarray:
+        return np.clip(a + rng.normal(size=a.shape).astype(np.float32) * scale, low, high)
+
+    return perturb
 
 
 # --------------------------------------------------------------------------- workers
@@ -108,7 +139,7 @@ _WORKER: dict[str, Any] = {}
 
 
 def _worker_init(suite: str, split: str, env_kwargs: dict[str, Any],
-                 one_thread: bool = False) -> None:
+                 one_thread: bool = False, action_noise: float = 0.0) -> None:
     if one_thread:  # K workers on K cores: no extra BLAS / software-GL raster threads each
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         os.environ.setdefault("LP_NUM_THREADS", "0")  # llvmpipe: rasterise in this thread
@@ -116,12 +147,13 @@ def _worker_init(suite: str, split: str, env_kwargs: dict[str, Any],
     from mrest.envs.suites import make_env, make_expert
 
     env = make_env(suite, split=split, **env_kwargs)
-    _WORKER.update(env=env, expert=make_expert(suite, env))
+    _WORKER.update(env=env, expert=make_expert(suite, env), action_noise=action_noise)
 
 
 def _worker_run(args: tuple[int, int]) -> EpisodeRecord:
     attempt, seed = args
-    return record_episode(_WORKER["env"], _WORKER["expert"], seed, attempt)
+    return record_episode(_WORKER["env"], _WORKER["expert"], seed, attempt,
+                          _WORKER["action_noise"])
 
 
 def _attempt_results(cfg: CollectConfig, first_attempt: int, max_attempts: int):
@@ -131,7 +163,7 @@ def _attempt_results(cfg: CollectConfig, first_attempt: int, max_attempts: int):
     attempts = ((i, episode_seed(cfg.seed, i))
                 for i in range(first_attempt, first_attempt + max_attempts))
     if cfg.workers <= 1:
-        _worker_init(cfg.suite, cfg.split, cfg.env_kwargs)
+        _worker_init(cfg.suite, cfg.split, cfg.env_kwargs, False, cfg.action_noise)
         try:
             for a in attempts:
                 yield _worker_run(a)
@@ -140,7 +172,7 @@ def _attempt_results(cfg: CollectConfig, first_attempt: int, max_attempts: int):
         return
     ctx = mp.get_context("spawn")  # fresh GL contexts; no forked MuJoCo/OpenGL state
     with ctx.Pool(cfg.workers, _worker_init,
-                  (cfg.suite, cfg.split, cfg.env_kwargs, True)) as pool:
+                  (cfg.suite, cfg.split, cfg.env_kwargs, True, cfg.action_noise)) as pool:
         pending: collections.deque = collections.deque()
         for a in attempts:
             pending.append(pool.apply_async(_worker_run, (a,)))

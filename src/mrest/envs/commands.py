@@ -23,6 +23,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preset", default=None, help="suite preset, e.g. cpu or paper")
     p.add_argument("--keep-failures", action="store_true",
                    help="also write episodes in which the expert failed")
+    p.add_argument("--action-noise", type=float, default=0.0, metavar="STD",
+                   help="DART noise injection: execute the expert's motion plus Gaussian noise "
+                        "of this std (fraction of the action bound); the recorded action stays "
+                        "the clean expert action (default: 0, off)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)
@@ -49,7 +53,8 @@ def run(args: argparse.Namespace) -> int:
     env_kwargs = {} if args.preset is None else {"preset": args.preset}
     cfg = CollectConfig(suite=args.suite, episodes=args.episodes, out=args.out,
                         split=args.split, workers=args.workers, seed=args.seed,
-                        keep_failures=args.keep_failures, env_kwargs=env_kwargs)
+                        keep_failures=args.keep_failures, env_kwargs=env_kwargs,
+                        action_noise=args.action_noise)
     try:
         summary = collect(cfg, progress=not args.no_progress)
     except (DatasetError, ValueError) as e:
