@@ -58,6 +58,9 @@ class PolicyConfig:
     """Hidden width of the action MLP."""
     head_layers: int = 2
     """Hidden layers of the action MLP."""
+    target_token: bool = False
+    """Add a text-conditioned spatial soft-argmax token to the slow tokens and pass it on to
+    the head (not in the paper; mrest.models.keypoint)."""
 
 
 @dataclass

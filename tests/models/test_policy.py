@@ -17,7 +17,7 @@ INSTR = "pick up the red block"
 
 
 def make_policy(clip_dir, first_person="wrist_rgb", latency=(0.0, 0.0, 0.0), ft_window=1,
-                finetune=False) -> MResTPolicy:
+                finetune=False, target_token=False) -> MResTPolicy:
     from dataclasses import replace
 
     from mrest.models.factory import with_ft_window
@@ -26,7 +26,8 @@ def make_policy(clip_dir, first_person="wrist_rgb", latency=(0.0, 0.0, 0.0), ft_
     stages = with_ft_window(tiny_stages(first_person, latency), streams, ft_window)
     torch.manual_seed(0)
     vlm = build_backbone("hf-clip", path=clip_dir)
-    return MResTPolicy(replace(tiny_policy_cfg(), ft_window=ft_window), streams, stages, vlm,
+    cfg = replace(tiny_policy_cfg(), ft_window=ft_window, target_token=target_token)
+    return MResTPolicy(cfg, streams, stages, vlm,
                        augment=tiny_augment(), finetune_vlm=finetune)
 
 
@@ -64,9 +65,10 @@ def test_implements_staged_policy_protocol(tiny_clip_dir):
     assert [s.name for s in p.stages] == ["slow", "mid", "fast"]
 
 
-@pytest.mark.parametrize("latency", [(0.0, 0.0, 0.0), (0.12, 0.03, 0.0)])
-def test_staged_with_caching_equals_monolithic(tiny_clip_dir, latency):
-    p = make_policy(tiny_clip_dir, latency=latency, ft_window=3).eval()
+@pytest.mark.parametrize("latency,target", [((0.0, 0.0, 0.0), False), ((0.12, 0.03, 0.0), False),
+                                            ((0.12, 0.03, 0.0), True)])
+def test_staged_with_caching_equals_monolithic(tiny_clip_dir, latency, target):
+    p = make_policy(tiny_clip_dir, latency=latency, ft_window=3, target_token=target).eval()
     times, data = fake_episode(p.streams, seconds=0.8)
     t_end = int(0.8 * NS_PER_S)
     # staged: tick every stage at its rate on a virtual clock, cache outputs per tick

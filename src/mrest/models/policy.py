@@ -27,6 +27,7 @@ from mrest.data import augment as aug
 from mrest.models.film import FiLM
 from mrest.models.fusion import CameraFusion
 from mrest.models.head import ActionHead, VectorEmbed
+from mrest.models.keypoint import TargetToken
 from mrest.models.normalize import Normalizer
 from mrest.models.vlm.base import VLMBackbone
 from mrest.models.wrist import WristEncoder
@@ -134,19 +135,23 @@ class MResTPolicy(nn.Module):
 
         self.slow_adapter = SlowAdapter(len(backbone.layers), backbone.width, backbone.text_dim,
                                         backbone.num_tokens, w)
-        self.slow_missing = nn.Parameter(torch.randn(1, backbone.num_tokens, w) * 0.02)
+        self.target = TargetToken(backbone.num_tokens, w) if cfg.target_token else None
+        n_slow = backbone.num_tokens + (1 if cfg.target_token else 0)
+        self.slow_missing = nn.Parameter(torch.randn(1, n_slow, w) * 0.02)
         self.wrist = WristEncoder(backbone.text_dim, w, cfg.wrist_image_size, cfg.wrist_widths,
                                   cfg.wrist_blocks, cfg.wrist_stem_pool)
         self.wrist_missing = nn.Parameter(torch.randn(1, self.wrist.num_tokens, w) * 0.02)
         self.fusion = CameraFusion(w, cfg.fusion_layers, cfg.heads, cfg.ff_dim, cfg.dropout)
-        self.mid_missing = nn.Parameter(torch.randn(1, 2, w) * 0.02)
+        self.mid_tokens = 3 if cfg.target_token else 2
+        self.mid_missing = nn.Parameter(torch.randn(1, self.mid_tokens, w) * 0.02)
 
         dims = {s: int(torch.tensor(self.streams[s].shape).prod()) for s in self.vector_streams}
         in_dim = sum(fast.window(s) * d for s, d in dims.items())
         self.vector_embed = VectorEmbed(in_dim, w)
         self.vector_missing = nn.ParameterDict(
             {s: nn.Parameter(torch.zeros(d)) for s, d in dims.items()})
-        self.head = ActionHead(3 * w, self.action_dim, cfg.head_hidden, cfg.head_layers)
+        self.head = ActionHead((self.mid_tokens + 1) * w, self.action_dim, cfg.head_hidden,
+                               cfg.head_layers)
         self.normalizer = Normalizer({**dims, action_stream: self.action_dim})
         self._text_cache: dict[str, torch.Tensor] = {}
         self.gripper_loss_weight = 1.0
@@ -222,7 +227,9 @@ class MResTPolicy(nn.Module):
             images = _last(inputs.streams[self.tp_stream])
             offsets = self.random_tp_offsets(images.shape[0]) if self.augmenting else None
             features = self.vlm_features(images, offsets)
-        tokens = self.slow_adapter(features.to(self.device).float(), text)
+        tokens = self.slow_adapter(features.to(self.device).float(), text)   # (B, N, W)
+        if self.target is not None:
+            tokens = torch.cat([tokens, self.target(tokens)], dim=1)        # (B, N + 1, W)
         missing = inputs.stream_missing.get(self.tp_stream)
         return self._fill(tokens, None if missing is None else _last(missing), self.slow_missing)
 
@@ -239,7 +246,8 @@ class MResTPolicy(nn.Module):
 
     def mid_forward(self, inputs: StageInputs, slow_tokens: torch.Tensor | None,
                     slow_missing: torch.Tensor | None) -> torch.Tensor:
-        """-> (B, 2, W): CLS of the third-person and of the wrist transformer."""
+        """-> (B, 2, W): CLS of the third-person and of the wrist transformer (+ the target
+        token, (B, 3, W), with ``target_token``)."""
         text = self.text_embedding(inputs.instruction)
         images = _last(inputs.streams[self.wrist_stream])
         bsz = images.shape[0]
@@ -251,7 +259,10 @@ class MResTPolicy(nn.Module):
         else:
             slow_tokens = self._fill(slow_tokens.to(self.device), slow_missing,
                                      self.slow_missing)
-        return self.fusion(slow_tokens, wrist)
+        cls = self.fusion(slow_tokens, wrist)                             # (B, 2, W)
+        if self.target is not None:  # the target token goes on to the head as well
+            cls = torch.cat([cls, slow_tokens[:, -1:]], dim=1)            # (B, 3, W)
+        return cls
 
     # ------------------------------------------------------------------ fast
     def fast_raw(self, inputs: StageInputs, mid_out: torch.Tensor | None,
@@ -352,7 +363,7 @@ class MResTPolicy(nn.Module):
 
     def stage_parameters(self) -> dict[str, dict[str, int]]:
         """stage -> {"total", "trainable"} parameter counts (the VLM counts in the slow stage)."""
-        parts = {self.slow_name: ("backbone.", "slow_adapter.", "slow_missing"),
+        parts = {self.slow_name: ("backbone.", "slow_adapter.", "slow_missing", "target."),
                  self.mid_name: ("wrist.", "wrist_missing", "fusion.", "mid_missing"),
                  self.fast_name: ("vector_embed.", "vector_missing.", "head.")}
         trainable = {id(p) for p in self.trainable_parameters()}
