@@ -87,7 +87,9 @@ def test_ctrl_c_stops_cleanly_and_still_writes_outputs(runtime_checkpoint, tmp_p
         line = proc.stderr.readline()
     time.sleep(1.0)
     proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+    # A hang guard, not a speed bound: after Ctrl-C the run joins its threads, then writes the
+    # metrics JSON and the timeline plot, which took over 60 s on a 2-core box at load ~6.
+    _, err = proc.communicate(timeout=240)
     assert proc.returncode == 130, err
     m = json.loads((out / "metrics.json").read_text())
     assert m["interrupted"] is True and 1.0 < m["duration_s"] < 30
