@@ -18,13 +18,13 @@ class PretrainConfig:
     """Image tower architecture."""
     scenes: SceneRanges = field(default_factory=SceneRanges)
     """Ranges of the random corpus scenes."""
-    n_train: int = 5000
+    n_train: int = 4000
     """Training scenes (one caption and one region caption per object each)."""
     n_eval: int = 300
     """Scenes in each evaluation set (held-out pairs; seen pairs)."""
     gallery: int = 100
     """Retrieval gallery size: top-1 is measured among this many images/captions."""
-    steps: int = 320
+    steps: int = 250
     """Optimiser steps."""
     batch_size: int = 128
     """Scenes per step."""
