@@ -124,7 +124,7 @@ def test_load_rejects_a_directory_without_weights(tmp_path):
 
 @pytest.mark.slow
 def test_ensure_builds_tiny_once_then_reuses(tmp_path, monkeypatch):
-    monkeypatch.setenv("MRST_CACHE", str(tmp_path))
+    monkeypatch.setenv("MREST_CACHE", str(tmp_path))
     first = ensure_mini_backbone("tiny", progress=False)
     assert first.action == "built" and "built" in first.describe()
     doc = json.loads((first.path / "config.json").read_text())

@@ -28,7 +28,7 @@ def test_negative_steps_is_a_user_error(capsys):
 
 @pytest.mark.slow
 def test_tiny_preset_writes_weights_config_and_report(tmp_path, monkeypatch, capsys):
-    monkeypatch.setenv("MRST_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("MREST_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "mini"
     assert main(["pretrain-vlm", "--preset", "tiny", "--steps", "2", "--out", str(out),
                  "--no-progress"]) == 0

@@ -15,7 +15,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                     "save safetensors + config.json (+ report.json) into --out.")
     p.add_argument("--out", default=None,
                    help="output directory (default: the cache directory that "
-                        "`build_backbone('mini')` reads, $MRST_CACHE/vlm/mini-<hash>)")
+                        "`build_backbone('mini')` reads, $MREST_CACHE/vlm/mini-<hash>)")
     p.add_argument("--preset", default="default", help="tiny | default | large")
     p.add_argument("--steps", type=int, default=None, help="override the preset's steps")
     p.add_argument("--n-train", type=int, default=None, help="override training scenes")

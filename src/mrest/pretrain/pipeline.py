@@ -69,7 +69,7 @@ def _save_text_cache(cache: dict[str, torch.Tensor]) -> None:
 class TextBank:
     """Frozen MiniLM embeddings of every string the run needs, encoded once.
 
-    Embeddings are also kept on disk (``$MRST_CACHE/text``, keyed by the MiniLM weights), so a
+    Embeddings are also kept on disk (``$MREST_CACHE/text``, keyed by the MiniLM weights), so a
     rebuild with the same corpus seed skips the text encoder, the slowest phase on a busy CPU.
     """
 

@@ -6,7 +6,7 @@ table-top scenes against the frozen pretrained MiniLM sentence encoder (locked-t
 caption embedding projected into the joint image-text space (what CLIP's ``text_embeds`` is).
 
 Weights are safetensors + a JSON config in one directory. :func:`ensure_mini_backbone` finds
-the default build -- shipped inside the package, else cached under ``$MRST_CACHE`` (default
+the default build -- shipped inside the package, else cached under ``$MREST_CACHE`` (default
 ``~/.cache/mrest``) -- and builds it there once if neither exists.
 
 >>> vlm = build_backbone("mini")                           # doctest: +SKIP
@@ -135,8 +135,8 @@ def load_mini(path: str | Path, layers: tuple[int, ...] | None = None,
 
 
 def cache_root() -> Path:
-    """``$MRST_CACHE`` or ``~/.cache/mrest``."""
-    return Path(os.environ.get("MRST_CACHE") or Path.home() / ".cache" / "mrest")
+    """``$MREST_CACHE`` or ``~/.cache/mrest``."""
+    return Path(os.environ.get("MREST_CACHE") or Path.home() / ".cache" / "mrest")
 
 
 def default_build_dir(preset: str = "default") -> Path:
