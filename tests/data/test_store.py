@@ -106,6 +106,35 @@ def test_abort_on_exception_keeps_dataset_unchanged(tmp_path: Path) -> None:
     np.testing.assert_array_equal(ds.read(1, "cam"), second["cam"][1])
 
 
+def test_death_while_writing_bounds_row_keeps_committed_episodes_readable(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The derived episode_bounds row is written before the document commits the episode, so
+    dying while it is written (after the array was resized) leaves a dataset whose committed
+    episodes all read and validate, and the dying episode absent."""
+    path = tmp_path / "ds"
+    with DatasetWriter.create(path, SPECS, suite={}) as w:
+        first = _write_episode(w, 5, 5, seed=0)
+    w = DatasetWriter.open_append(path)
+
+    import zarr
+
+    real_setitem = zarr.Array.__setitem__
+
+    def die_writing_bounds(arr, key, value):  # resized, then killed before the row lands
+        if arr.path.endswith(layout.BOUNDS_ARRAY):
+            raise SystemExit("killed while writing episode_bounds")
+        real_setitem(arr, key, value)
+
+    monkeypatch.setattr(zarr.Array, "__setitem__", die_writing_bounds)
+    with pytest.raises(SystemExit):
+        _write_episode(w, 40, 300, seed=1)
+    monkeypatch.undo()
+    ds = Dataset.open(path)  # validates, including the derived bounds rows
+    assert len(ds) == 1
+    np.testing.assert_array_equal(ds.read(0, "cam"), first["cam"][1])
+    ds.validate()
+
+
 def test_add_rejects_shape_dtype_time_and_unknown_stream(tmp_path: Path) -> None:
     with DatasetWriter.create(tmp_path / "ds", SPECS, suite={}) as w, \
             w.episode("x", "train", "t") as ep:

@@ -182,8 +182,9 @@ class Dataset:
         self._check_bounds()
 
     def _check_bounds(self) -> None:
-        """The derived ``episode_bounds`` arrays must agree with the document where present
-        (they may lag by the last episode if a writer was killed right after its commit)."""
+        """The derived ``episode_bounds`` arrays must agree with the document for every
+        committed episode they cover (a writer writes a row just before committing its episode,
+        so a kill in between leaves a row past the committed count, which is not read here)."""
         root = zarr.open_group(store=LocalStore(self.path, read_only=True), mode="r")
         for name in self.streams:
             sg = root[f"{layout.STREAMS_GROUP}/{name}"]

@@ -160,19 +160,24 @@ class DatasetWriter:
                                   + entry["streams"][name]["length"], self._blocks[name])
             for name in self.streams
         }
+        # Bounds rows go in *before* the document commits the episode: a kill in between
+        # leaves only a row past the committed count, which readers ignore; the other order
+        # could leave a committed episode whose row is still the zero fill value.
+        self._write_bounds(entry["index"], doc)
         layout.write_json_atomic(self.path / layout.META_FILE, doc, self.durable)
         self._doc = doc
         self._active = None
-        self._write_bounds(entry["index"])
         return entry["index"]
 
-    def _write_bounds(self, first: int) -> None:
-        """Mirror episode rows ``first..`` of the document into each ``episode_bounds`` array."""
+    def _write_bounds(self, first: int, doc: dict[str, Any] | None = None) -> None:
+        """Mirror episode rows ``first..`` of ``doc`` (default: the committed document) into
+        each ``episode_bounds`` array."""
+        doc = self._doc if doc is None else doc
         grp = self._root[layout.STREAMS_GROUP]
         for name in self.streams:
             sg = grp[name]
             arr = sg[layout.BOUNDS_ARRAY] if layout.BOUNDS_ARRAY in sg else _create_bounds(sg)
-            rows = layout.episode_bounds(self._doc, name)
+            rows = layout.episode_bounds(doc, name)
             if arr.shape[0] != rows.shape[0]:
                 arr.resize(rows.shape)
             if rows.shape[0] > first:
@@ -190,6 +195,7 @@ class DatasetWriter:
             for arr in (data, t_ns):
                 if arr.shape[0] > keep:
                     arr.resize((keep, *arr.shape[1:]))
+        self._write_bounds(len(self._doc["episodes"]))  # drop a row written before an abort
         for partial in (self.path / layout.STREAMS_GROUP).rglob("*.partial"):
             partial.unlink(missing_ok=True)  # zarr's temp files from a write that was killed
 
