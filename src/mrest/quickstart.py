@@ -25,9 +25,9 @@ class QuickstartConfig:
 
     out: str = "mrest-quickstart"
     """Directory for every artifact (dataset, run, evaluation, report)."""
-    episodes: int = 60
+    episodes: int = 150
     """Expert demonstrations to collect (successful ones; failures are skipped)."""
-    action_noise: float = 0.0
+    action_noise: float = 0.2
     """DART noise injection while collecting (fraction of the action bound; 0 = off)."""
     workers: int = 2
     """Worker processes for collection and evaluation."""
@@ -35,8 +35,11 @@ class QuickstartConfig:
     """Seed of collection, training and evaluation."""
     preset: str = "cpu"
     """Training preset."""
-    epochs: int | None = None
-    """Override of the preset's epochs (None = preset)."""
+    epochs: int | None = 14
+    """Override of the preset's epochs (None = preset); 14 measured best within the budget."""
+    target_token: bool = True
+    """Give the head the text-conditioned target location over the slow tokens
+    (``policy.target_token``); measured better than without it on MT-Coarse."""
     eval_episodes_per_task: int = 10
     """Evaluation rollouts per task on the train split."""
     heldout_split: str | None = "heldout-visual"
@@ -62,7 +65,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="DART noise injection while collecting (see mrest collect)")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--preset", default=d.preset, choices=("cpu", "paper"))
-    p.add_argument("--epochs", type=int, default=None, help="override the preset's epochs")
+    p.add_argument("--epochs", type=int, default=d.epochs,
+                   help="training epochs (default: %(default)s; 0 = the preset's)")
+    p.add_argument("--no-target-token", action="store_true",
+                   help="train the paper's architecture without the target token")
     p.add_argument("--eval-episodes-per-task", type=int, default=d.eval_episodes_per_task)
     p.add_argument("--heldout-split", default=d.heldout_split,
                    help="held-out split to evaluate too ('none' to skip)")
@@ -77,7 +83,8 @@ def run(args: argparse.Namespace) -> int:
     heldout = None if str(args.heldout_split).lower() == "none" else args.heldout_split
     cfg = QuickstartConfig(out=args.out, episodes=args.episodes, workers=args.workers,
                            action_noise=args.action_noise,
-                           seed=args.seed, preset=args.preset, epochs=args.epochs,
+                           seed=args.seed, preset=args.preset,
+                           epochs=args.epochs or None, target_token=not args.no_target_token,
                            eval_episodes_per_task=args.eval_episodes_per_task,
                            heldout_split=heldout,
                            heldout_episodes_per_task=args.heldout_episodes_per_task,
@@ -191,9 +198,12 @@ def step_train(cfg: QuickstartConfig, data_dir: Path, run_dir: Path,
     from mrest.configs import apply_overrides, preset
     from mrest.train.loop import train
 
-    overrides = [f"train.seed={cfg.seed}", *cfg.overrides]
+    overrides = [f"train.seed={cfg.seed}"]
     if cfg.epochs is not None:
         overrides.append(f"train.epochs={cfg.epochs}")
+    if cfg.target_token:
+        overrides.append("policy.target_token=true")
+    overrides += cfg.overrides  # the user's --set comes last and wins
     if vlm["backend"] == "mini":
         overrides += ["vlm.backend=mini", f"vlm.path={vlm['path']}"]
     tcfg = apply_overrides(preset(cfg.preset), overrides)

@@ -1,0 +1,38 @@
+"""``mrest quickstart`` end to end on a tiny budget: every artifact exists and a rerun reuses."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+import mrest.envs  # noqa: F401  (MUJOCO_GL before mujoco)
+from mrest.quickstart import QuickstartConfig, quickstart
+
+
+@pytest.mark.slow
+def test_quickstart_runs_end_to_end_and_reuses_finished_steps(tmp_path, capsys):
+    cfg = QuickstartConfig(out=str(tmp_path / "qs"), episodes=2, workers=1, epochs=1,
+                           eval_episodes_per_task=1, heldout_split=None,
+                           overrides=["train.steps_per_epoch=2"])
+    s = quickstart(cfg)
+    assert s["vlm"]["backend"] == "mini" and s["vlm"]["pretrained"] is True
+    assert s["data"]["episodes"] == 2 and s["data"]["reused"] is False
+    ev = s["eval"]["train"]
+    doc = json.loads(Path(ev["json"]).read_text())
+    assert set(doc["per_task"]) == set(ev["per_task"]) and len(doc["episodes"]) == 3
+    assert 0.0 <= doc["success_mean"] <= 1.0 and doc["split"] == "train"
+    assert ev["videos"] and all(Path(v).read_bytes()[4:8] == b"ftyp" for v in ev["videos"])
+    assert (tmp_path / "qs" / "report" / "report.md").is_file()
+    assert json.loads((tmp_path / "qs" / "summary.json").read_text())["train"]["epochs"] == 1
+    again = quickstart(cfg)
+    assert again["data"]["reused"] is True
+    assert again["train"]["steps"] == s["train"]["steps"]  # resumed a finished run: no new steps
+
+
+def test_quickstart_rejects_bad_numbers(tmp_path):
+    from mrest.cli import UserError
+
+    with pytest.raises(UserError, match="--episodes"):
+        quickstart(QuickstartConfig(out=str(tmp_path / "qs"), episodes=0))
