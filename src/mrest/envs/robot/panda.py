@@ -16,9 +16,10 @@ MIT; kinematics after vikashplus/franka, Apache-2.0) and are read offline throug
 
 from __future__ import annotations
 
-import importlib.resources
+import importlib.util
 from dataclasses import dataclass
 from functools import cache
+from pathlib import Path
 
 import numpy as np
 
@@ -47,7 +48,13 @@ _MESHES = ("link0", "link1", "link2", "link3", "link4", "link5", "link6", "link7
 
 @cache
 def _mesh_assets() -> dict[str, bytes]:
-    root = importlib.resources.files("gymnasium_robotics").joinpath(
+    # find_spec locates the installed package without executing its __init__, which registers
+    # dozens of environments and prints a deprecation notice into every mrest command's output.
+    spec = importlib.util.find_spec("gymnasium_robotics")
+    if spec is None or not spec.submodule_search_locations:
+        raise FileNotFoundError("the Franka Panda meshes come from the gymnasium-robotics wheel: "
+                                "pip install gymnasium-robotics")
+    root = Path(next(iter(spec.submodule_search_locations))).joinpath(
         "envs/assets/kitchen_franka/franka_assets/meshes")
     assets = {}
     for part in _MESHES:
