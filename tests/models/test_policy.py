@@ -5,9 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from model_test_utils import tiny_augment, tiny_policy_cfg, tiny_stages, tiny_streams
+from model_test_utils import (
+    random_train_batch,
+    tiny_augment,
+    tiny_policy_cfg,
+    tiny_stages,
+    tiny_streams,
+)
 
-from mrest.models.policy import MResTPolicy, TrainBatch
+from mrest.models.policy import MResTPolicy
 from mrest.models.vlm import build_backbone
 from mrest.policy_api import StagedPolicy, StageInputs
 from mrest.schedule import IncrementalSchedule, schedule_episode
@@ -137,25 +143,9 @@ def test_missing_inputs_use_learned_embeddings_not_zeros(tiny_clip_dir):
     assert not torch.equal(a_missing, a_zero)
 
 
-def _random_batch(p: MResTPolicy, bs=2, bm=3, bf=6) -> TrainBatch:
-    g = torch.Generator().manual_seed(1)
-    img = lambda n: torch.randint(0, 256, (n, 1, 24, 24, 3), generator=g, dtype=torch.uint8)  # noqa: E731
-    slow = StageInputs(streams={"third_person_rgb": img(bs)}, instruction=[INSTR] * bs)
-    mid = StageInputs(streams={"wrist_rgb": img(bm)}, instruction=[INSTR] * bm,
-                      upstream_missing={"slow": torch.tensor([False, True, False])})
-    fast = StageInputs(streams={"force_torque": torch.randn(bf, 1, 6, generator=g),
-                                "proprio": torch.randn(bf, 1, 4, generator=g)},
-                       instruction=[INSTR] * bf,
-                       upstream_missing={"mid": torch.zeros(bf, dtype=torch.bool)})
-    action = torch.randn(bf, 4, generator=g)
-    action[:, 3] = (action[:, 3] > 0).float() * 2 - 1
-    return TrainBatch(slow=slow, mid=mid, fast=fast, mid_to_slow=torch.tensor([0, 0, 1]),
-                      fast_to_mid=torch.tensor([0, 0, 1, 1, 2, 2]), action=action)
-
-
 def test_frozen_vlm_is_bit_identical_after_training_steps(tiny_clip_dir):
     p = make_policy(tiny_clip_dir)
-    batch = _random_batch(p)
+    batch = random_train_batch(INSTR)
     p.normalizer.fit({"force_torque": np.random.randn(50, 6), "proprio": np.random.randn(50, 4),
                       "action": batch.action.numpy()}, action="action")
     assert p.normalizer.discrete_gripper == 3
@@ -184,7 +174,7 @@ def test_finetune_switch_trains_the_backbone(tiny_clip_dir):
     assert len(p.trainable_parameters()) >= n_backbone
     p.train()
     assert p.backbone.training
-    loss, _ = p(_random_batch(p))
+    loss, _ = p(random_train_batch(INSTR))
     loss.backward()
     assert any(q.grad is not None and q.grad.abs().sum() > 0
                for q in p.backbone.vision.parameters())
