@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import math
 import sys
+from collections.abc import Callable, Sequence
 
 COMMANDS: dict[str, str] = {
     "train": "mrest.train.cli",
@@ -28,6 +30,26 @@ COMMANDS: dict[str, str] = {
 
 class UserError(Exception):
     """An error caused by bad input; printed without a traceback, exit code 2."""
+
+
+def parse_stage_values(items: Sequence[str], flag: str, expected: str,
+                       ok: Callable[[float], bool]) -> dict[str, float]:
+    """Parse repeated ``STAGE=NUMBER`` options (``--rate fast=200``, ``--latency-ms slow=120``).
+
+    An item without ``=``, with an empty stage, or whose number is not ``ok`` raises
+    :class:`UserError` naming the flag, the item and ``expected``.
+    """
+    out: dict[str, float] = {}
+    for item in items:
+        stage, sep, text = item.partition("=")
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not sep or not stage or not ok(value):
+            raise UserError(f"{flag} {item!r}: expected {expected}")
+        out[stage] = value
+    return out
 
 
 def build_parser() -> argparse.ArgumentParser:

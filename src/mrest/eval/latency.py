@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mrest.cli import UserError
+from mrest.cli import UserError, parse_stage_values
 
 
 @dataclass(frozen=True)
@@ -40,18 +40,9 @@ class LatencySetting:
 
 def parse_latency_ms(items: Sequence[str]) -> dict[str, float]:
     """["slow=120", "mid=8"] -> {"slow": 120.0, "mid": 8.0}."""
-    out: dict[str, float] = {}
-    for item in items:
-        stage, sep, value = item.partition("=")
-        try:
-            ms = float(value)
-        except ValueError:
-            ms = math.nan
-        if not sep or not stage or not math.isfinite(ms) or ms < 0:
-            raise UserError(f"--latency-ms {item!r}: expected STAGE=MILLISECONDS with a "
-                            "non-negative number, e.g. slow=120")
-        out[stage] = ms
-    return out
+    return parse_stage_values(items, "--latency-ms",
+                              "STAGE=MILLISECONDS with a non-negative number, e.g. slow=120",
+                              lambda ms: math.isfinite(ms) and ms >= 0)
 
 
 def profile_latency_ms(path: Path) -> dict[str, float]:

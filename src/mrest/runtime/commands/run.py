@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from mrest.cli import UserError
+from mrest.cli import UserError, parse_stage_values
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -45,17 +45,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def parse_rates(items: list[str]) -> dict[str, float]:
-    out: dict[str, float] = {}
-    for item in items:
-        stage, sep, hz = item.partition("=")
-        try:
-            value = float(hz)
-        except ValueError:
-            value = -1.0
-        if not sep or not stage or not value > 0:
-            raise UserError(f"--rate {item!r}: expected STAGE=HZ with HZ > 0, e.g. fast=200")
-        out[stage] = value
-    return out
+    return parse_stage_values(items, "--rate", "STAGE=HZ with HZ > 0, e.g. fast=200",
+                              lambda hz: hz > 0)
 
 
 def check_streams(policy: Any, robot: Any) -> None:
