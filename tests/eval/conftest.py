@@ -1,4 +1,4 @@
-"""Shared fixtures: sys.path for the test suites and policies, a real tiny trained checkpoint."""
+"""Shared fixtures: sys.path for the test suites and policies, the shared tiny checkpoint."""
 
 import sys
 from pathlib import Path
@@ -20,16 +20,6 @@ def _one_thread():
 
 
 @pytest.fixture(scope="session")
-def synthetic_checkpoint(tmp_path_factory):
+def synthetic_checkpoint(tiny_trained_run):
     """A checkpoint written by mrest.train on a tiny synthetic dataset (suite "synthetic")."""
-    from mrest.data.synthetic import write_synthetic_dataset
-    from mrest.models.tiny import tiny_config
-    from mrest.models.vlm.tiny_clip import save_tiny_clip
-    from mrest.train.loop import train
-
-    root = tmp_path_factory.mktemp("ckpt")
-    clip = save_tiny_clip(root / "clip", image_size=32, patch_size=8)
-    data = write_synthetic_dataset(root / "data", episodes=3, seconds=1.0, image_hw=(32, 32))
-    cfg = tiny_config(clip)
-    cfg.train.epochs, cfg.train.steps_per_epoch = 1, 2
-    return train(cfg, data, root / "run", quiet=True).checkpoint
+    return tiny_trained_run[0]
