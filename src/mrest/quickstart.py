@@ -152,12 +152,10 @@ def quickstart(cfg: QuickstartConfig) -> dict[str, Any]:
 
 def step_vlm(cfg: QuickstartConfig) -> dict[str, Any]:
     """Pick the frozen VLM the way training will (``vlm.backend=auto``) and make it available."""
-    from mrest.configs import VLMConfig, apply_overrides, preset
+    from mrest.configs import apply_overrides, preset
     from mrest.models.factory import resolve_backend
 
-    vlm_cfg = apply_overrides(preset(cfg.preset), cfg.overrides).vlm if cfg.overrides \
-        else VLMConfig()
-    backend, kwargs = resolve_backend(vlm_cfg)
+    backend, kwargs = resolve_backend(apply_overrides(preset(cfg.preset), cfg.overrides).vlm)
     if backend == "mini" and not kwargs.get("path"):
         from mrest.models.vlm.mini import ensure_mini_backbone
 
