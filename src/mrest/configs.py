@@ -61,6 +61,11 @@ class PolicyConfig:
     target_token: bool = False
     """Add a text-conditioned spatial soft-argmax token to the slow tokens and pass it on to
     the head (not in the paper; mrest.models.keypoint)."""
+    goal_token: bool = False
+    """A second keypoint token for where the object must go (needs ``target_token``)."""
+    grounding_prior: bool = True
+    """Start the target token's attention from the VLM's zero-shot patch-text grounding,
+    where the backbone has one (``mini`` does; CLIP's patches are not text-aligned)."""
 
 
 @dataclass
@@ -116,6 +121,10 @@ class TrainConfig:
     """Where the feature cache lives; None = ``<out>/feature_cache``."""
     gripper_loss_weight: float = 1.0
     """Weight of the gripper classification loss (when the gripper is discrete)."""
+    keypoint_loss_weight: float = 0.0
+    """Weight of the auxiliary loss on the keypoint tokens' world (x, y): the named object's
+    start position and its goal, from each episode's privileged metadata (training only; the
+    policy never reads privileged state). 0 = off, as in the paper."""
     seed: int = 0
     """Seed of model init, sampling and augmentation."""
     device: str = "cpu"

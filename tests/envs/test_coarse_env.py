@@ -104,6 +104,10 @@ def test_expert_solves_a_train_episode_of_each_task(task):
         r = run_expert_episode(e, PickPlaceExpert(), seed=7)
         assert r["success"], r
         assert r["sim_s"] < e.cfg.episode_s
+        # the object was moved, after the start and before the end: keypoint labels hold
+        # for every image before that moment
+        moved = e.episode_meta()["target_moved_ns"]
+        assert moved is not None and 0 < moved <= e.time_ns
     finally:
         e.close()
 

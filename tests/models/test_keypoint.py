@@ -1,10 +1,10 @@
-"""Target token: soft-argmax over the patch grid (CLS excluded) finds the scored patch."""
+"""Keypoint tokens: soft-argmax over the patch grid, the grounding prior, the auxiliary head."""
 
 from __future__ import annotations
 
 import torch
 
-from mrest.models.keypoint import TargetToken, patch_grid
+from mrest.models.keypoint import KeypointHead, TargetToken, patch_grid
 
 
 def test_patch_grid_layouts():
@@ -27,3 +27,34 @@ def test_soft_argmax_points_at_the_scored_patch():
     xy = attn @ tt.grid
     torch.testing.assert_close(xy, torch.tensor([[0.25, -0.25]]), atol=1e-3, rtol=0)
     assert tt(tok).shape == (1, 1, 8)
+
+
+def test_grounding_prior_steers_only_the_target_query():
+    tt = TargetToken(16, 8, queries=2)  # 4x4, no CLS
+    with torch.no_grad():
+        tt.score.weight.zero_()
+        tt.score.bias.zero_()
+    prior = torch.zeros(1, 16)
+    prior[0, 5] = 40.0                  # row 1, col 1 -> x = y = -0.25
+    attn = tt.attention(torch.randn(1, 16, 8), prior)
+    assert attn.shape == (1, 2, 16)
+    assert attn[0, 0, 5] > 0.99
+    torch.testing.assert_close(attn[0, 1], torch.full((16,), 1 / 16))
+    assert tt(torch.randn(3, 16, 8), prior.expand(3, -1)).shape == (3, 2, 8)
+
+
+def test_keypoint_head_centre_and_masked_loss():
+    head = KeypointHead(8, queries=2, scale_m=0.1)
+    labels = torch.tensor([[[0.5, 0.1], [0.4, 0.2]], [[0.7, -0.1], [9.0, 9.0]]])
+    valid = torch.tensor([[True, True], [True, False]])
+    head.fit_centre(labels, valid)
+    torch.testing.assert_close(head.centre, torch.tensor([[0.6, 0.0], [0.4, 0.2]]))
+    with torch.no_grad():
+        for p in head.proj:
+            p.weight.zero_()
+            p.bias.zero_()
+    tokens = torch.zeros(2, 2, 8)
+    # predictions = centre: each valid target row is 0.1 m off in x and in y (2 units), the
+    # valid goal is exact, and the invalid goal label (9, 9) must not count
+    loss = head.loss(tokens, labels, valid)
+    torch.testing.assert_close(loss, torch.tensor((2.0 + 2.0 + 0.0) / 3))

@@ -208,6 +208,9 @@ class MultiRateEnv(gym.Env):
     task: str = ""
     split: str = "train"
 
+    def _after_tick(self) -> None:
+        """Called once per control tick after the physics advanced (privileged bookkeeping)."""
+
     def task_config(self) -> dict[str, Any]:
         """JSON-able configuration of the suite (overridden by suites with a config object)."""
         cfg = getattr(self, "cfg", None)
@@ -287,6 +290,7 @@ class MultiRateEnv(gym.Env):
         self._set_action(action)
         self._k += 1
         self._advance_to(self.time_ns)
+        self._after_tick()
         obs = self._collect_obs()
         success = self.is_success()
         terminated = bool(success and self.terminate_on_success)

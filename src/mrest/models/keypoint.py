@@ -1,9 +1,16 @@
-"""Optional target token: a text-conditioned spatial soft-argmax over the slow stage's tokens.
+"""Optional keypoint tokens: text-conditioned spatial soft-argmaxes over the slow stage's tokens.
 
 Not in the paper (an inductive bias for small data, after spatial soft-argmax readouts of
-visuomotor policies): a learned score per FiLM(text)-conditioned patch token, softmax over the
-patch grid, the expected patch position (x, y) in [-1, 1] and the attended feature, embedded as
-one extra token. It is appended to the slow tokens and passed through the mid stage to the head.
+visuomotor policies): per query, a learned score per FiLM(text)-conditioned patch token,
+softmax over the patch grid, the expected patch position (x, y) in [-1, 1] and the attended
+feature, embedded as one extra token. They are appended to the slow tokens and passed through
+the mid stage to the head. Query 0 is the named object ("target"); query 1, when enabled, is
+where it has to go ("goal").
+
+Query 0 can also start from the frozen VLM's own grounding: where the backbone has a
+patch-text similarity (``VLMBackbone.patch_text_logits``), those logits are added to its
+learned score, times a learned gain. Training can supervise each query's world position
+(:class:`KeypointHead`), with labels taken from the episode's privileged metadata.
 """
 
 from __future__ import annotations
@@ -12,6 +19,9 @@ import math
 
 import torch
 from torch import nn
+
+KEYPOINT_NAMES: tuple[str, ...] = ("target", "goal")
+"""Meaning of each query, in order."""
 
 
 def patch_grid(num_tokens: int) -> tuple[int, torch.Tensor]:
@@ -29,19 +39,62 @@ def patch_grid(num_tokens: int) -> tuple[int, torch.Tensor]:
 
 
 class TargetToken(nn.Module):
-    """(B, N, W) conditioned tokens -> (B, 1, W) token of the attended location and feature."""
+    """(B, N, W) conditioned tokens [+ (B, P) prior logits for query 0] -> (B, K, W) tokens."""
 
-    def __init__(self, num_tokens: int, width: int):
+    def __init__(self, num_tokens: int, width: int, queries: int = 1):
         super().__init__()
         self.lead, grid = patch_grid(num_tokens)
+        self.queries = int(queries)
         self.register_buffer("grid", grid, persistent=False)  # (P, 2)
-        self.score = nn.Linear(width, 1)
+        self.score = nn.Linear(width, self.queries)
         self.embed_xy = nn.Linear(2, width)
         self.norm = nn.LayerNorm(width)
+        # zero gain at init would hide the prior from the first steps; one trusts it as given
+        self.prior_gain = nn.Parameter(torch.ones(1))
+
+    def attention(self, tokens: torch.Tensor, prior: torch.Tensor | None = None
+                  ) -> torch.Tensor:
+        """-> (B, K, P) softmax over the patch grid per query."""
+        patches = tokens[:, self.lead:]                              # (B, P, W)
+        logits = self.score(patches).transpose(1, 2)                 # (B, K, P)
+        if prior is not None:
+            bonus = torch.zeros_like(logits)
+            bonus[:, 0] = self.prior_gain * prior[:, -patches.shape[1]:].to(logits.dtype)
+            logits = logits + bonus
+        return logits.softmax(dim=-1)
+
+    def forward(self, tokens: torch.Tensor, prior: torch.Tensor | None = None) -> torch.Tensor:
+        attn = self.attention(tokens, prior)                         # (B, K, P)
+        xy = attn @ self.grid                                        # (B, K, 2)
+        feat = attn @ tokens[:, self.lead:]                          # (B, K, W)
+        return self.norm(feat + self.embed_xy(xy))                   # (B, K, W)
+
+
+class KeypointHead(nn.Module):
+    """(B, K, W) keypoint tokens -> (B, K, 2) world (x, y) in metres (auxiliary supervision).
+
+    Predictions are ``centre + scale_m * linear(token)``; ``centre`` is fitted from the labels
+    before training (:meth:`fit_centre`) so the linear maps only learn offsets."""
+
+    def __init__(self, width: int, queries: int, scale_m: float = 0.1):
+        super().__init__()
+        self.proj = nn.ModuleList(nn.Linear(width, 2) for _ in range(queries))
+        self.scale_m = float(scale_m)
+        self.register_buffer("centre", torch.zeros(queries, 2))
+
+    def fit_centre(self, labels: torch.Tensor, valid: torch.Tensor) -> None:
+        """(M, K, 2) labels, (M, K) valid -> centre = mean of the valid labels per query."""
+        v = valid.float()[..., None]
+        mean = (labels.float() * v).sum(0) / v.sum(0).clamp(min=1.0)
+        self.centre.copy_(mean)
 
     def forward(self, tokens: torch.Tensor) -> torch.Tensor:
-        patches = tokens[:, self.lead:]                            # (B, P, W)
-        attn = self.score(patches).squeeze(-1).softmax(dim=-1)     # (B, P)
-        xy = attn @ self.grid                                      # (B, 2)
-        feat = torch.einsum("bp,bpw->bw", attn, patches)           # (B, W)
-        return self.norm(feat + self.embed_xy(xy))[:, None]        # (B, 1, W)
+        off = torch.stack([p(tokens[:, k]) for k, p in enumerate(self.proj)], dim=1)
+        return self.centre + off * self.scale_m                      # (B, K, 2)
+
+    def loss(self, tokens: torch.Tensor, labels: torch.Tensor, valid: torch.Tensor
+             ) -> torch.Tensor:
+        """Squared error in units of ``scale_m``, averaged over the valid (B, K) entries."""
+        err = ((self(tokens) - labels.to(tokens.dtype)) / self.scale_m).pow(2).sum(-1)  # (B, K)
+        v = valid.to(tokens.device, err.dtype)
+        return (err * v).sum() / v.sum().clamp(min=1.0)

@@ -27,7 +27,7 @@ from mrest.data import augment as aug
 from mrest.models.film import FiLM
 from mrest.models.fusion import CameraFusion
 from mrest.models.head import ActionHead, VectorEmbed
-from mrest.models.keypoint import TargetToken
+from mrest.models.keypoint import KeypointHead, TargetToken
 from mrest.models.normalize import Normalizer
 from mrest.models.vlm.base import VLMBackbone
 from mrest.models.wrist import WristEncoder
@@ -59,6 +59,10 @@ class TrainBatch:
     """(Bf, A) float32 action labels in env units."""
     slow_features: torch.Tensor | None = None
     """(Bs, L, N, D) cached frozen VLM features of the chosen crop (None = compute them)."""
+    keypoints: torch.Tensor | None = None
+    """(Bs, K, 2) world (x, y) labels of the keypoint queries per slow row (metres)."""
+    keypoint_valid: torch.Tensor | None = None
+    """(Bs, K) bool: which labels hold at that slow row's image time."""
 
 
 class SlowAdapter(nn.Module):
@@ -135,14 +139,20 @@ class MResTPolicy(nn.Module):
 
         self.slow_adapter = SlowAdapter(len(backbone.layers), backbone.width, backbone.text_dim,
                                         backbone.num_tokens, w)
-        self.target = TargetToken(backbone.num_tokens, w) if cfg.target_token else None
-        n_slow = backbone.num_tokens + (1 if cfg.target_token else 0)
+        if cfg.goal_token and not cfg.target_token:
+            raise ValueError("policy.goal_token needs policy.target_token (the goal is query 1)")
+        self.n_keypoints = (1 + int(cfg.goal_token)) if cfg.target_token else 0
+        self.grounding_prior = bool(cfg.grounding_prior)
+        self.target = (TargetToken(backbone.num_tokens, w, self.n_keypoints)
+                       if self.n_keypoints else None)
+        self.keypoint_head = KeypointHead(w, self.n_keypoints) if self.n_keypoints else None
+        n_slow = backbone.num_tokens + self.n_keypoints
         self.slow_missing = nn.Parameter(torch.randn(1, n_slow, w) * 0.02)
         self.wrist = WristEncoder(backbone.text_dim, w, cfg.wrist_image_size, cfg.wrist_widths,
                                   cfg.wrist_blocks, cfg.wrist_stem_pool)
         self.wrist_missing = nn.Parameter(torch.randn(1, self.wrist.num_tokens, w) * 0.02)
         self.fusion = CameraFusion(w, cfg.fusion_layers, cfg.heads, cfg.ff_dim, cfg.dropout)
-        self.mid_tokens = 3 if cfg.target_token else 2
+        self.mid_tokens = 2 + self.n_keypoints
         self.mid_missing = nn.Parameter(torch.randn(1, self.mid_tokens, w) * 0.02)
 
         dims = {s: int(torch.tensor(self.streams[s].shape).prod()) for s in self.vector_streams}
@@ -156,6 +166,8 @@ class MResTPolicy(nn.Module):
         self._text_cache: dict[str, torch.Tensor] = {}
         self.gripper_loss_weight = 1.0
         """Weight of the discrete-gripper BCE term in :meth:`bc_loss`."""
+        self.keypoint_loss_weight = 0.0
+        """Weight of the auxiliary keypoint loss in :meth:`forward` (needs labels)."""
 
     # ------------------------------------------------------------------ plumbing
     def _single_rgb(self, stage: StageSpec) -> str:
@@ -227,11 +239,20 @@ class MResTPolicy(nn.Module):
             images = _last(inputs.streams[self.tp_stream])
             offsets = self.random_tp_offsets(images.shape[0]) if self.augmenting else None
             features = self.vlm_features(images, offsets)
-        tokens = self.slow_adapter(features.to(self.device).float(), text)   # (B, N, W)
+        features = features.to(self.device).float()
+        tokens = self.slow_adapter(features, text)                          # (B, N, W)
         if self.target is not None:
-            tokens = torch.cat([tokens, self.target(tokens)], dim=1)        # (B, N + 1, W)
+            prior = self._grounding(features, text)                          # (B, N) | None
+            tokens = torch.cat([tokens, self.target(tokens, prior)], dim=1)  # (B, N + K, W)
         missing = inputs.stream_missing.get(self.tp_stream)
         return self._fill(tokens, None if missing is None else _last(missing), self.slow_missing)
+
+    def _grounding(self, features: torch.Tensor, text: torch.Tensor) -> torch.Tensor | None:
+        """(B, N) frozen zero-shot patch-text logits for the target query, if enabled."""
+        if not self.grounding_prior:
+            return None
+        with torch.set_grad_enabled(self.finetune_vlm and torch.is_grad_enabled()):
+            return self.backbone.patch_text_logits(features, text)
 
     # ------------------------------------------------------------------ mid
     def wrist_input(self, images: torch.Tensor) -> torch.Tensor:
@@ -246,8 +267,8 @@ class MResTPolicy(nn.Module):
 
     def mid_forward(self, inputs: StageInputs, slow_tokens: torch.Tensor | None,
                     slow_missing: torch.Tensor | None) -> torch.Tensor:
-        """-> (B, 2, W): CLS of the third-person and of the wrist transformer (+ the target
-        token, (B, 3, W), with ``target_token``)."""
+        """-> (B, 2, W): CLS of the third-person and of the wrist transformer (+ the K
+        keypoint tokens, (B, 2 + K, W), with ``target_token``)."""
         text = self.text_embedding(inputs.instruction)
         images = _last(inputs.streams[self.wrist_stream])
         bsz = images.shape[0]
@@ -260,8 +281,8 @@ class MResTPolicy(nn.Module):
             slow_tokens = self._fill(slow_tokens.to(self.device), slow_missing,
                                      self.slow_missing)
         cls = self.fusion(slow_tokens, wrist)                             # (B, 2, W)
-        if self.target is not None:  # the target token goes on to the head as well
-            cls = torch.cat([cls, slow_tokens[:, -1:]], dim=1)            # (B, 3, W)
+        if self.n_keypoints:  # the keypoint tokens go on to the head as well
+            cls = torch.cat([cls, slow_tokens[:, -self.n_keypoints:]], dim=1)  # (B, 2 + K, W)
         return cls
 
     # ------------------------------------------------------------------ fast
@@ -326,7 +347,25 @@ class MResTPolicy(nn.Module):
         fast_mid = mid_out[batch.fast_to_mid.to(dev)]                          # (Bf, 2, W)
         raw = self.fast_raw(batch.fast, fast_mid,
                             batch.fast.upstream_missing.get(self.mid_name))    # (Bf, A)
-        return self.bc_loss(raw, batch.action.to(dev))
+        loss, info = self.bc_loss(raw, batch.action.to(dev))
+        if (self.keypoint_loss_weight > 0 and self.keypoint_head is not None
+                and batch.keypoints is not None and batch.keypoint_valid is not None):
+            kp = self.keypoint_head.loss(slow_tokens[:, -self.n_keypoints:],
+                                         batch.keypoints.to(dev)[:, :self.n_keypoints],
+                                         self._keypoint_mask(batch))
+            loss = loss + self.keypoint_loss_weight * kp
+            info["loss_keypoint"] = float(kp.detach())
+            info["loss"] = float(loss.detach())
+        return loss, info
+
+    def _keypoint_mask(self, batch: TrainBatch) -> torch.Tensor:
+        """(Bs, K) labels to use: valid and the slow row had its image."""
+        assert batch.keypoint_valid is not None
+        valid = batch.keypoint_valid[:, :self.n_keypoints].to(self.device)
+        missing = batch.slow.stream_missing.get(self.tp_stream)
+        if missing is not None:
+            valid = valid & ~_last(missing).to(self.device).view(-1, 1)
+        return valid
 
     def bc_loss(self, raw: torch.Tensor, action: torch.Tensor
                 ) -> tuple[torch.Tensor, dict[str, float]]:

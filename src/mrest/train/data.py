@@ -19,6 +19,7 @@ from mrest.data.store import Dataset
 from mrest.models.policy import TrainBatch
 from mrest.policy_api import StageInputs
 from mrest.streams import StageSpec, StreamKind
+from mrest.train.keypoint_labels import EpisodeKeypoints, episode_keypoints
 
 if TYPE_CHECKING:
     from mrest.train.feature_cache import FeatureCache
@@ -47,6 +48,9 @@ class TrainData:
         self._vectors = {(e, s): np.asarray(ds.read(e, s)) for e in self.episodes
                          for s in self.vector_streams}
         self.groups = self._labelled_groups()
+        self.keypoints: dict[int, EpisodeKeypoints] = {
+            e: episode_keypoints(ds.episodes[e].meta) for e in self.episodes}
+        self._times: dict[tuple[int, str], np.ndarray] = {}
 
     # ---------------------------------------------------------------- indexing
     def _labelled_groups(self) -> list[np.ndarray]:
@@ -140,13 +144,47 @@ class TrainData:
                 offset_choice = torch.randint(0, cache.num_offsets, (len(frames),))
             features = cache.lookup(frames, offset_choice)
             slow_in.stream_missing[tp_stream] = torch.tensor([[f < 0] for _, f in frames])
+        kp_xy, kp_valid = self._keypoint_labels(slow_items, tp_stream)
         action = torch.from_numpy(np.stack([
             self._vectors[(it["episode"], self.action_stream)][it["action_idx"]]
             for it in items]).astype(np.float32))
         return TrainBatch(slow=slow_in, mid=mid_in, fast=fast_in,
                           mid_to_slow=torch.as_tensor(slow_of, dtype=torch.long),
                           fast_to_mid=torch.as_tensor(mid_of, dtype=torch.long),
-                          action=action, slow_features=features)
+                          action=action, slow_features=features,
+                          keypoints=kp_xy, keypoint_valid=kp_valid)
+
+    def keypoint_table(self, tp_stream: str) -> tuple[torch.Tensor, torch.Tensor]:
+        """Labels of every slow-stage image of the training episodes: (M, K, 2), (M, K)."""
+        xy, valid = [], []
+        for e, frames in self.third_person_frames(tp_stream).items():
+            kp = self.keypoints[e]
+            xy.append(np.broadcast_to(kp.xy, (len(frames), *kp.xy.shape)))
+            valid.append(kp.at(self._frame_times(e, tp_stream)[frames]))
+        return (torch.from_numpy(np.concatenate(xy).astype(np.float32)),
+                torch.from_numpy(np.concatenate(valid)))
+
+    def _keypoint_labels(self, slow_items: list[dict[str, Any]], tp_stream: str
+                         ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(Bs, K, 2) world labels and (Bs, K) validity of the slow rows' images."""
+        xy, valid = [], []
+        slow = self.stages[0].name
+        for it in slow_items:
+            kp = self.keypoints[it["episode"]]
+            f = int(it["stages"][slow]["stream_idx"][tp_stream][-1])
+            xy.append(kp.xy)
+            if f < 0:
+                valid.append(np.zeros(len(kp.xy), bool))
+            else:
+                t = self._frame_times(it["episode"], tp_stream)[f]
+                valid.append(kp.at(np.array([t]))[0])
+        return torch.from_numpy(np.stack(xy)), torch.from_numpy(np.stack(valid))
+
+    def _frame_times(self, episode: int, stream: str) -> np.ndarray:
+        key = (episode, stream)
+        if key not in self._times:
+            self._times[key] = np.asarray(self.ds.times(episode, stream), dtype=np.int64)
+        return self._times[key]
 
     def _stage_inputs(self, items: list[dict[str, Any]], stage: str,
                       skip: tuple[str, ...] = ()) -> StageInputs:

@@ -59,6 +59,10 @@ def setup(cfg: Config, data: str | Path, quiet: bool = True
     policy = build_policy(cfg, ds.streams, stages, backbone=backbone)
     tdata = TrainData(ds, policy.stages, split="train")
     policy.normalizer.fit(tdata.vector_samples(), action=tdata.action_stream)
+    if policy.keypoint_head is not None:
+        xy, valid = tdata.keypoint_table(policy.tp_stream)
+        k = policy.n_keypoints
+        policy.keypoint_head.fit_centre(xy[:, :k], valid[:, :k])
     return ds, policy, vlm_build, tdata
 
 
@@ -94,6 +98,7 @@ def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = True,
     out.mkdir(parents=True, exist_ok=True)
     ds, policy, vlm_build, tdata = setup(cfg, data, quiet)
     policy.gripper_loss_weight = t.gripper_loss_weight
+    policy.keypoint_loss_weight = t.keypoint_loss_weight
     policy.to(t.device)
     cache = open_cache(cfg, out, ds, policy, tdata, quiet)
 

@@ -106,6 +106,9 @@ class CoarseConfig:
             raise ValueError(f"unknown split {self.split!r}; choose from {SPLITS}")
 
 
+TARGET_MOVED_M = 0.005
+"""Displacement (m) of the named object from its start that counts as moved."""
+
 PRESETS: dict[str, CoarseConfig] = {
     "cpu": CoarseConfig(),
     "paper": CoarseConfig(preset="paper", third_person_size=(224, 224), wrist_size=(224, 224),
@@ -189,6 +192,8 @@ class CoarseEnv(MultiRateEnv):
         tasks = tuple(options.get("tasks", self.cfg.tasks))
         self.episode = sample_episode(rng, split, tasks, self.cfg.n_distractors)
         self.sim.start_episode(self.episode)
+        self._target_start = self.sim.scene.slot_pose(0)[0].copy()
+        self._target_moved_ns: int | None = None
         self.instruction, self.task, self.split = (self.episode.instruction, self.episode.task,
                                                    self.episode.split)
 
@@ -225,6 +230,12 @@ class CoarseEnv(MultiRateEnv):
             return False
         return not any(self.sim.scene.touching_pads(0))
 
+    def _after_tick(self) -> None:
+        if self._target_moved_ns is None:
+            pos, _ = self.sim.scene.slot_pose(0)
+            if float(np.linalg.norm(pos - self._target_start)) > TARGET_MOVED_M:
+                self._target_moved_ns = int(self.time_ns)
+
     def privileged_state(self) -> dict[str, Any]:
         """Target object pose, its geometry, goal location, TCP, commanded target, gripper."""
         return self.sim.privileged_state(self.episode)
@@ -236,7 +247,11 @@ class CoarseEnv(MultiRateEnv):
         return asdict(self.cfg)
 
     def episode_meta(self) -> dict[str, Any]:
-        return {} if self.episode is None else self.episode.to_dict()
+        if self.episode is None:
+            return {}
+        # when the named object first left its start pose: until then its start position is
+        # where it is (auxiliary keypoint labels, mrest.train.keypoint_labels)
+        return {**self.episode.to_dict(), "target_moved_ns": self._target_moved_ns}
 
     def close(self) -> None:
         if self._sim is not None:

@@ -53,6 +53,13 @@ class VLMBackbone(torch.nn.Module, abc.ABC):
     def text_features(self, texts: list[str]) -> torch.Tensor:
         """list of B strings -> (B, T)."""
 
+    def patch_text_logits(self, features: torch.Tensor, text: torch.Tensor
+                          ) -> torch.Tensor | None:
+        """(B, L, N, D) image features, (B, T) text embeddings -> (B, N) zero-shot grounding
+        logits (how well each token matches the text), or None when the backend has no
+        patch-level image-text alignment (override)."""
+        return None
+
     def config(self) -> dict[str, Any]:
         """JSON-able description of the architecture and where it came from (override)."""
         return {}

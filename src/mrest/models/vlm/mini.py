@@ -82,6 +82,16 @@ class MiniVLM(VLMBackbone):
         device = self.heads.text_proj.weight.device
         return self.heads.text_embedding(raw.to(device))           # (B, E)
 
+    def patch_text_logits(self, features: torch.Tensor, text: torch.Tensor
+                          ) -> torch.Tensor | None:
+        # the region term was trained on the final block's patches: usable only when returned
+        last = self.cfg.depth - 1
+        if last not in self.layers:
+            return None
+        patches = self.heads.patch_embedding(features[:, self.layers.index(last)])  # (B, N, E)
+        scale = self.heads.log_scale_region.exp()
+        return scale * torch.einsum("bne,be->bn", patches, text.to(patches.dtype))
+
     def image_embedding(self, images: torch.Tensor) -> torch.Tensor:
         """(B, 3, H, W) -> (B, E) pooled image embedding in the joint space (retrieval)."""
         return self.heads.image_embedding(self.tower(images)[-1])
