@@ -65,6 +65,9 @@ def test_bench_runtime_json_keys(tmp_path) -> None:
     assert d["ratio"] == pytest.approx(d["fast_hz"] / d["sync_hz"])
     assert d["model_sizes"]["slow"]["params"] > 80e6  # ViT-B/32 sized
     assert d["fast_hz"] > d["sync_hz"]
+    assert d["precision"] == "bf16" and isinstance(d["native_bf16"], bool)  # the default
+    assert d["precision_detail"]["stages"] == ["slow", "mid"]
+    assert d["stages"]["fast"]["achieved_hz"] == d["fast_hz"]
 
 
 @pytest.mark.slow

@@ -9,7 +9,10 @@ a :class:`~mrest.runtime.robots.replay.ReplayRobot` cycling random frames at nat
 
 (a) multi-rate: the real-time executor, one thread per stage at ``slow_hz`` / ``mid_hz`` /
 ``fast_hz``; (b) synchronous: one loop that runs slow, mid and fast back to back on the latest
-samples as fast as it can (given every core). ``ratio = fast_hz / sync_hz``.
+samples as fast as it can (given every core). ``ratio = fast_hz / sync_hz``. Both modes run the
+same :class:`~mrest.runtime.precision.PrecisionPolicy` wrapper (default bf16 slow and mid
+stages, fp32 fast head) and the same GIL switch interval, so the ratio compares schedules, not
+precisions.
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import sys
 import threading
 import time
 from dataclasses import dataclass
@@ -26,7 +30,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from mrest.policy_api import StageInputs
+from mrest.policy_api import StagedPolicy, StageInputs
+from mrest.runtime.precision import PrecisionConfig, cpu_bf16_support, with_precision
 from mrest.streams import StageSpec, StreamKind, StreamSpec
 
 
@@ -52,6 +57,14 @@ class BenchConfig:
     """OS niceness added to the slow and mid stage threads (0 = same priority as fast)."""
     warmup_iters: int = 3
     """Untimed forward passes of every stage before measuring."""
+    precision: str = "bf16"
+    """Precision of the slow and mid stages in both modes (``fp32`` or ``bf16``; the fast head
+    is fp32). bf16 by default: on CPUs with AMX / AVX512-bf16 it is what a deployment would
+    pick, and the JSON records whether this CPU has native bf16."""
+    channels_last: bool = True
+    """channels_last conv weights in the slow and mid stages (both modes)."""
+    gil_switch_interval_s: float = 0.0005
+    """``sys.setswitchinterval`` during both modes (Python's default is 5 ms)."""
 
 
 def _vit_b32(image_size: int) -> nn.Module:
@@ -134,7 +147,7 @@ class BenchPolicy(nn.Module):
         raise KeyError(stage)
 
 
-def _robot(policy: BenchPolicy):
+def _robot(policy: StagedPolicy):
     from mrest.runtime.robots.replay import ReplayRobot
 
     rng = np.random.default_rng(0)
@@ -146,7 +159,7 @@ def _robot(policy: BenchPolicy):
     return ReplayRobot.periodic(policy.streams, frames)
 
 
-def _warmup(policy: BenchPolicy, iters: int) -> None:
+def _warmup(policy: StagedPolicy, iters: int) -> None:
     """First forward passes allocate and pick kernels: run them outside both timed modes."""
     from mrest.runtime.stepper import PolicyStepper
 
@@ -158,7 +171,11 @@ def _warmup(policy: BenchPolicy, iters: int) -> None:
             stepper.run_tick(st.name, k)
 
 
-def run_multirate(policy: BenchPolicy, cfg: BenchConfig) -> dict[str, Any]:
+def precision_config(cfg: BenchConfig) -> PrecisionConfig:
+    return PrecisionConfig(cfg.precision, channels_last=cfg.channels_last)
+
+
+def run_multirate(policy: StagedPolicy, cfg: BenchConfig) -> dict[str, Any]:
     from mrest.runtime.executor import Executor, ExecutorConfig
     from mrest.runtime.watchdog import WatchdogConfig
 
@@ -166,12 +183,14 @@ def run_multirate(policy: BenchPolicy, cfg: BenchConfig) -> dict[str, Any]:
     wd = WatchdogConfig(max_consecutive_misses=10**9, stale_periods=1e6)
     ex = Executor(policy, _robot(policy),
                   ExecutorConfig(intra_op_threads=cfg.intra_op_threads, watchdog=wd,
-                                 background_nice=cfg.background_nice))
+                                 background_nice=cfg.background_nice,
+                                 precision=precision_config(cfg),
+                                 gil_switch_interval_s=cfg.gil_switch_interval_s))
     res = ex.run(cfg.duration_s)
     return res.summary(per_action=False)
 
 
-def run_sync(policy: BenchPolicy, cfg: BenchConfig) -> dict[str, Any]:
+def run_sync(policy: StagedPolicy, cfg: BenchConfig) -> dict[str, Any]:
     """Every model every tick, back to back, on the latest samples."""
     from mrest.runtime.buffers import StageOutput
     from mrest.runtime.clock import WallClock
@@ -205,9 +224,14 @@ def run_sync(policy: BenchPolicy, cfg: BenchConfig) -> dict[str, Any]:
                       period_ms_p50=float(np.percentile(periods, 50) / 1e6) if periods else None,
                       intra_op_threads=threads)
 
-    th = threading.Thread(target=loop, name="sync-loop")
-    th.start()
-    th.join()
+    old_switch = sys.getswitchinterval()
+    sys.setswitchinterval(cfg.gil_switch_interval_s)  # as in the multi-rate mode
+    try:
+        th = threading.Thread(target=loop, name="sync-loop")
+        th.start()
+        th.join()
+    finally:
+        sys.setswitchinterval(old_switch)
     result["hz"] = result["iterations"] / result["seconds"]
     return result
 
@@ -215,11 +239,13 @@ def run_sync(policy: BenchPolicy, cfg: BenchConfig) -> dict[str, Any]:
 def run_benchmark(cfg: BenchConfig) -> dict[str, Any]:
     torch.manual_seed(0)
     load_before = os.getloadavg()
-    policy = BenchPolicy(cfg)
+    bench_policy = BenchPolicy(cfg)
     torch.set_num_threads(cfg.intra_op_threads)
+    policy = with_precision(bench_policy, precision_config(cfg))  # one wrapper, both modes
     _warmup(policy, cfg.warmup_iters)
     multi = run_multirate(policy, cfg)
     sync = run_sync(policy, cfg)
+    bf16 = cpu_bf16_support()
     st = multi["stages"]
     out: dict[str, Any] = {
         "fast_hz": st["fast"]["achieved_hz"],
@@ -228,7 +254,11 @@ def run_benchmark(cfg: BenchConfig) -> dict[str, Any]:
         "fast_lateness_ms": st["fast"]["lateness_ms"],
         "sync_hz": sync["hz"],
         "ratio": st["fast"]["achieved_hz"] / sync["hz"],
-        "model_sizes": policy.sizes(),
+        "precision": cfg.precision,
+        "native_bf16": bf16["native_bf16"],
+        "precision_detail": policy.describe(),
+        "gil_switch_interval_s": cfg.gil_switch_interval_s,
+        "model_sizes": bench_policy.sizes(),
         "weights": "random initialisation of the paper-sized architectures: timing only",
         "targets": {"fast_hz": cfg.fast_hz, "mid_hz": cfg.mid_hz, "slow_hz": cfg.slow_hz,
                     "fast_lateness_p99_ms": 1.0},
@@ -237,7 +267,8 @@ def run_benchmark(cfg: BenchConfig) -> dict[str, Any]:
         "sync": sync,
         "config": {k: getattr(cfg, k) for k in cfg.__dataclass_fields__},
         "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(),
-                    "torch": torch.__version__, "loadavg_before": load_before,
+                    "torch": torch.__version__, "cpu_bf16": bf16,
+                    "loadavg_before": load_before,
                     "loadavg_after": os.getloadavg()},
     }
     out["meets_targets"] = bool(
@@ -261,10 +292,15 @@ def run_cli(args) -> int:
         from mrest.cli import UserError
 
         raise UserError(f"--duration must be > 0, got {args.duration}")
+    from mrest.runtime.commands.run import check_switch_interval
+
+    check_switch_interval(args.gil_switch_interval_ms)
     cfg = BenchConfig(duration_s=args.duration, fast_hz=args.fast_hz, mid_hz=args.mid_hz,
                       slow_hz=args.slow_hz, image_size=args.image_size,
                       intra_op_threads=args.intra_op_threads,
-                      background_nice=args.background_nice)
+                      background_nice=args.background_nice, sync_threads=args.sync_threads,
+                      precision=args.precision, channels_last=args.channels_last,
+                      gil_switch_interval_s=args.gil_switch_interval_ms / 1e3)
     out = run_benchmark(cfg)
     text = json.dumps(out, indent=2)
     print(text)

@@ -12,6 +12,11 @@ Threading on a small CPU: every stage thread sets torch intra-op threads to 1
 the fast loop; torch releases the GIL inside its kernels, so the stages run in parallel. The
 interpreter's GIL switch interval is lowered (``gil_switch_interval_s``) while running so a
 waking fast thread gets the GIL quickly from a thread busy in Python code.
+
+Precision (``ExecutorConfig.precision``): the policy is wrapped in a
+:class:`~mrest.runtime.precision.PrecisionPolicy`; with ``bf16`` the slow and mid stages compute
+in bfloat16 (about 2x faster on CPUs with AMX / AVX512-bf16) and publish float32, the fast
+stage is untouched.
 """
 
 from __future__ import annotations
@@ -29,6 +34,7 @@ import torch
 from mrest.policy_api import StagedPolicy
 from mrest.runtime.clock import WallClock
 from mrest.runtime.metrics import RunMetrics
+from mrest.runtime.precision import PrecisionConfig, with_precision
 from mrest.runtime.robots.base import Robot
 from mrest.runtime.stepper import PolicyStepper, action_to_numpy
 from mrest.runtime.watchdog import Trip, Watchdog, WatchdogConfig
@@ -57,6 +63,10 @@ class ExecutorConfig:
     background_nice: int = 0
     """Added to the OS niceness of every stage thread except the action stage (Linux, >= 0
     needs no privileges): lets the fast loop preempt the big models on a saturated CPU."""
+    precision: PrecisionConfig = field(default_factory=PrecisionConfig)
+    """Inference precision of the heavy stages (default fp32 everywhere, channels_last conv
+    weights); bf16 casts the slow and mid stages' weights in place (see
+    :mod:`mrest.runtime.precision`)."""
     warmup_ticks: int = 2
     """Untimed ticks of every stage on zero samples before the clock starts (the first forward
     passes allocate and pick kernels, and can take many times a normal tick)."""
@@ -73,6 +83,8 @@ class RunResult:
     rejected_nonfinite: dict[str, int]
     rejected_out_of_order: dict[str, int]
     stages: tuple[StageSpec, ...]
+    settings: dict[str, Any] = field(default_factory=dict)
+    """How it ran: precision, intra-op threads, GIL switch interval."""
 
     def summary(self, per_action: bool = True) -> dict[str, Any]:
         out = self.metrics.summary(self.duration_s, per_action)
@@ -81,6 +93,7 @@ class RunResult:
         out["rejected_nonfinite"] = self.rejected_nonfinite
         out["rejected_out_of_order"] = self.rejected_out_of_order
         out["stage_specs"] = [s.to_dict() for s in self.stages]
+        out["settings"] = self.settings
         return out
 
 
@@ -109,7 +122,9 @@ class Executor:
             raise ValueError(f"rate given for unknown stages {sorted(unknown)}")
         self.robot = robot
         self.clock = WallClock()
-        self.stepper = PolicyStepper(policy, robot.stream_specs, stages, instruction,
+        self.policy = with_precision(policy, self.config.precision, robot.stream_specs,
+                                     instruction)
+        self.stepper = PolicyStepper(self.policy, robot.stream_specs, stages, instruction,
                                      self.config.buffer_seconds)
         self.stages = stages
         self.metrics = RunMetrics({s.name: s.rate_hz for s in stages}, stages[-1].name)
@@ -219,8 +234,15 @@ class Executor:
             interrupted=interrupted,
             rejected_nonfinite={s: b.rejected_nonfinite for s, b in bufs.items()},
             rejected_out_of_order={s: b.rejected_out_of_order for s, b in bufs.items()},
-            stages=self.stages,
+            stages=self.stages, settings=self.settings(),
         )
+
+    def settings(self) -> dict[str, Any]:
+        """JSON-able: the settings that shape timing (recorded with the metrics)."""
+        return {"precision": self.policy.describe(),
+                "intra_op_threads": self.config.intra_op_threads,
+                "gil_switch_interval_s": self.config.gil_switch_interval_s,
+                "background_nice": self.config.background_nice}
 
     def status_line(self, t_s: float) -> str:
         """One line: achieved rate per stage, fast-loop lateness, misses, rejects, trip."""

@@ -18,6 +18,20 @@ def add_runtime_arguments(p: argparse.ArgumentParser) -> None:
                    help="torch threads per stage thread (default 1)")
     p.add_argument("--background-nice", type=int, default=0,
                    help="niceness added to the slow and mid threads (default 0)")
+    p.add_argument("--sync-threads", type=int, default=0,
+                   help="torch threads of the synchronous loop (default 0 = every core)")
+    add_precision_arguments(p, default="bf16")
+
+
+def add_precision_arguments(p: argparse.ArgumentParser, default: str) -> None:
+    """``--precision``, ``--channels-last`` and ``--gil-switch-interval-ms`` (bench and run)."""
+    p.add_argument("--precision", choices=("fp32", "bf16"), default=default,
+                   help="slow and mid stages: fp32, or bf16 weights and compute with fp32 "
+                        f"outputs (fast head always fp32; default {default})")
+    p.add_argument("--channels-last", action=argparse.BooleanOptionalAction, default=True,
+                   help="channels_last conv weights in the slow and mid stages (default on)")
+    p.add_argument("--gil-switch-interval-ms", type=float, default=0.5,
+                   help="sys.setswitchinterval while running, ms (default 0.5; Python's is 5)")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

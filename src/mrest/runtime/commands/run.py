@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from mrest.cli import UserError, parse_stage_values
+from mrest.runtime.commands.bench import add_precision_arguments
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -41,7 +42,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="watchdog: a stream older than this many periods trips (default 3)")
     p.add_argument("--max-misses", type=int, default=5,
                    help="watchdog: this many missed deadlines in a row trip (default 5)")
+    # fp32 by default: the same arithmetic as training and simulated evaluation; bf16 is the
+    # opt-in speed-up for CPUs with AMX / AVX512-bf16 (or to hold 5/20 Hz on a small CPU)
+    add_precision_arguments(p, default="fp32")
     p.set_defaults(func=run)
+
+
+def check_switch_interval(ms: float) -> None:
+    if not ms > 0:
+        raise UserError(f"--gil-switch-interval-ms must be > 0, got {ms}")
 
 
 def parse_rates(items: list[str]) -> dict[str, float]:
@@ -108,15 +117,24 @@ def run(args: argparse.Namespace) -> int:
                         f"{[s.name for s in policy.stages]}")
     if args.stale_periods <= 0 or args.max_misses < 1:
         raise UserError("--stale-periods must be > 0 and --max-misses >= 1")
+    check_switch_interval(args.gil_switch_interval_ms)
+    from mrest.runtime.precision import PrecisionConfig, cpu_bf16_support
     from mrest.runtime.watchdog import WatchdogConfig
 
+    if args.precision == "bf16" and not cpu_bf16_support()["native_bf16"]:
+        print("mrest run: this CPU has no native bf16 (amx_bf16 / avx512_bf16): bf16 is "
+              "emulated and may be slower than fp32", file=sys.stderr)
     wd = WatchdogConfig(stale_periods=args.stale_periods, max_consecutive_misses=args.max_misses)
-    cfg = ExecutorConfig(rates_hz=rates, intra_op_threads=args.intra_op_threads, watchdog=wd)
+    cfg = ExecutorConfig(rates_hz=rates, intra_op_threads=args.intra_op_threads, watchdog=wd,
+                         precision=PrecisionConfig(args.precision,
+                                                   channels_last=args.channels_last),
+                         gil_switch_interval_s=args.gil_switch_interval_ms / 1e3)
     ex = Executor(policy, robot, cfg, instruction=instruction)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     print(f"mrest run: {args.robot} robot, {args.duration:g} s, instruction {instruction!r}; "
-          f"stages " + ", ".join(f"{s.name} {s.rate_hz:g} Hz" for s in ex.stages),
+          f"stages " + ", ".join(f"{s.name} {s.rate_hz:g} Hz" for s in ex.stages)
+          + f"; {args.precision} " + "/".join(ex.policy.managed or ("no stage",)),
           file=sys.stderr)
     tty = sys.stderr.isatty()
     last_line = [-1e9]
