@@ -169,13 +169,16 @@ class TableTopScene:
     """A compiled table-top scene whose objects are switched per episode without recompiling.
 
     ``max_image`` is the (width, height) of the offscreen buffer: wide enough for every camera
-    of one instant side by side.
+    of one instant side by side. ``variant_collision_only=False`` keeps MuJoCo's default
+    collision over every geom of a slot (slower, same contacts; see
+    :meth:`_restrict_collision_to_variants`).
     """
 
     def __init__(self, n_slots: int = 6, third_person: CameraSpec = lib.THIRD_PERSON_CAMERA,
                  wrist_fovy: float = 70.0, max_image: tuple[int, int] = (512, 256),
                  physics_hz: float = 750.0,
-                 robot_visual: str = "hull", low_poly: bool = True):
+                 robot_visual: str = "hull", low_poly: bool = True,
+                 variant_collision_only: bool = True):
         import mujoco
 
         self.n_slots = n_slots
@@ -200,12 +203,41 @@ class TableTopScene:
                 m, mujoco.mjtObj.mjOBJ_GEOM, g) or "").startswith(prefix)]
             self._geoms[(i, v)] = np.array(ids)
         self._all_slot_geoms = np.concatenate(list(self._geoms.values()))
+        self._full_geomadr = m.body_geomadr[self.slot_body].copy()
+        self._full_geomnum = m.body_geomnum[self.slot_body].copy()
+        self._variant_collision_only = variant_collision_only
+        if variant_collision_only:
+            self._restrict_collision_to_variants()
         self._material = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_MATERIAL, i): i
                           for i in range(m.nmat)}
         self.pads = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"pad_{s}")
                               for s in ("left", "right")])
         self.active: list[Placement] = []
         self._slot_geom_owner = np.full(m.ngeom, -1)
+
+    def _restrict_collision_to_variants(self) -> None:
+        """Let collision detection see only the switched-on variant of each slot.
+
+        A slot body carries ~30 geoms (every variant). MuJoCo's broad phase bounds a body by all
+        of its geoms, and its mid phase walks a bounding-volume tree over all of them, testing
+        oriented boxes before it reaches the ``contype`` filter: a third of the cost of a physics
+        step went to geoms that are switched off. So :meth:`configure` points each used slot's
+        ``body_geomadr`` / ``body_geomnum`` at its variant's (contiguous) geoms, and the slots'
+        trees are disabled (``body_bvhadr = -1``: the all-pairs path, over 1-3 geoms). The
+        contacts found are the same, in the same order (tested). Geoms keep ``geom_bodyid``,
+        so rendering sees them as before. What else reads the ranges now sees the object alone,
+        as if the scene were compiled per episode: ``mj_setConst`` sizes the free joint's
+        ``dof_length`` (which scales MuJoCo's sleep test) by the object rather than by the
+        union of all variants, and kinematics skips the switched-off geoms.
+        """
+        m = self.model
+        for (i, _), ids in self._geoms.items():
+            lo, n = int(self._full_geomadr[i]), int(self._full_geomnum[i])
+            if not (np.array_equal(ids, np.arange(ids[0], ids[0] + len(ids)))
+                    and lo <= ids[0] and ids[-1] < lo + n):
+                raise ValueError(f"slot {i}: variant geoms are not a contiguous range")
+        # A tree's leaves are every variant's geoms: walking it would test switched-off geoms.
+        m.body_bvhadr[self.slot_body] = -1
 
     def configure(self, placements: list[Placement], receptacles: dict[str, tuple[float, float]]
                   ) -> None:
@@ -227,6 +259,7 @@ class TableTopScene:
         poses: dict[int, list[float]] = {}
         for i in range(self.n_slots):
             b = self.slot_body[i]
+            m.body_geomadr[b], m.body_geomnum[b] = self._full_geomadr[i], self._full_geomnum[i]
             if i >= len(placements):
                 m.body_gravcomp[b] = 1.0
                 poses[i] = [0.3 * i, 0.0, _PARK_Z, 1, 0, 0, 0]
@@ -234,6 +267,8 @@ class TableTopScene:
             p = placements[i]
             v = VARIANTS.index((p.obj.category, p.obj.size))
             geoms = self._geoms[(i, v)]
+            if self._variant_collision_only:
+                m.body_geomadr[b], m.body_geomnum[b] = geoms[0], len(geoms)
             m.geom_contype[geoms] = 1
             m.geom_conaffinity[geoms] = 3
             m.geom_group[geoms] = 0

@@ -130,7 +130,8 @@ def panda_xml(visual: str = "hull") -> str:
         f'<motor name="tau{i + 1}" joint="{j}" ctrlrange="-{lim} {lim}"/>'
         for i, (j, lim) in enumerate(zip(ARM_JOINTS, TORQUE_LIMITS, strict=True)))
     fingers = "\n".join(
-        f'<position name="grip_{j[-4:]}" joint="{j}" kp="1500" ctrlrange="0 {FINGER_MAX}" '
+        f'<position name="grip_{j.rsplit("_", 1)[1]}" joint="{j}" kp="1500" '
+        f'ctrlrange="0 {FINGER_MAX}" '
         f'forcerange="-{GRIP_FORCE} {GRIP_FORCE}"/>' for j in FINGER_JOINTS)
     kinds = ("collision",) if visual == "hull" else ("visual", "collision")
     meshes = "\n".join(
@@ -206,17 +207,23 @@ class PandaHandles:
     def from_model(cls, model) -> PandaHandles:
         import mujoco
 
+        def named(obj, n: str) -> int:
+            i = mujoco.mj_name2id(model, obj, n)
+            if i < 0:  # a -1 would silently index the model's last element
+                raise KeyError(f"the model has no {obj.name[6:].lower()} named {n!r}")
+            return i
+
         def jid(n: str) -> int:
-            return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, n)
+            return named(mujoco.mjtObj.mjOBJ_JOINT, n)
 
         def aid(n: str) -> int:
-            return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, n)
+            return named(mujoco.mjtObj.mjOBJ_ACTUATOR, n)
 
         def sid(n: str) -> int:
-            return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, n)
+            return named(mujoco.mjtObj.mjOBJ_SITE, n)
 
         def sensor_adr(n: str) -> int:
-            return int(model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, n)])
+            return int(model.sensor_adr[named(mujoco.mjtObj.mjOBJ_SENSOR, n)])
 
         arm = [jid(j) for j in ARM_JOINTS]
         fingers = [jid(j) for j in FINGER_JOINTS]
@@ -228,7 +235,7 @@ class PandaHandles:
             finger_act=np.array([aid("grip_left"), aid("grip_right")]),
             tcp_site=sid("tcp"),
             ft_site=sid("ft_site"),
-            hand_body=mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "panda_hand"),
+            hand_body=named(mujoco.mjtObj.mjOBJ_BODY, "panda_hand"),
             force_adr=sensor_adr("ft_force"),
             torque_adr=sensor_adr("ft_torque"),
         )

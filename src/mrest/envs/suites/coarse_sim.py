@@ -40,17 +40,20 @@ class CoarseSim:
         self.osc = OperationalSpaceController(self.model, self.h, cfg.osc)
         self.target = np.zeros(3)
         self.finger_target = FINGER_MAX
-        self._finger_q = np.zeros(2)
         self._lo = np.asarray(cfg.workspace_low, float)
         self._hi = np.asarray(cfg.workspace_high, float)
         self._renderer: MultiCameraRenderer | None = None
         self._epoch = 0  # bumps whenever the state the derived quantities describe changes
         self._frames: tuple[int, list[np.ndarray]] = (-1, [])
-        # Contiguous index ranges (the Panda is the model's first tree): slices beat fancy
-        # indexing in a loop that runs 750 times per simulated second.
-        self._arm_act = _as_slice(self.h.arm_act)
-        self._finger_act = _as_slice(self.h.finger_act)
-        self._finger_qpos = _as_slice(self.h.finger_qpos)
+        # Views made once (each costs ~0.5 us, in a loop that runs 750 times per simulated
+        # second). The finger servos' actuator lengths are the finger joint positions, computed
+        # by mj_step1 and left alone by mj_step2: they describe the start of the step, like the
+        # kinematics the sensors read, with no per-step copy.
+        d = self.data
+        self._ctrl_arm = _view(d.ctrl, self.h.arm_act)
+        self._ctrl_finger = _view(d.ctrl, self.h.finger_act)
+        self._finger_len = _view(d.actuator_length, self.h.finger_act)
+        self._tcp_pos = d.site_xpos[self.h.tcp_site]
         blank_tp = np.zeros((*cfg.third_person_size, 3), np.uint8)
         blank_wr = np.zeros((*cfg.wrist_size, 3), np.uint8)
         self._readers = {
@@ -73,30 +76,29 @@ class CoarseSim:
         mujoco.mj_forward(m, d)
         self.target = d.site_xpos[h.tcp_site].copy()
         self.finger_target = FINGER_MAX
-        d.ctrl[h.finger_act] = FINGER_MAX
+        self._ctrl_finger[:] = FINGER_MAX
 
     def set_action(self, action: np.ndarray) -> None:
         """Apply the speed, lead and workspace limits, then hold the command (one place)."""
-        tcp = self.data.site_xpos[self.h.tcp_site]
+        tcp = self._tcp_pos
         lead = self.cfg.max_lead
         target = np.clip(self.target + action[:3], tcp - lead, tcp + lead)
         self.target = np.clip(target, self._lo, self._hi)
         self.finger_target = FINGER_MAX * (1.0 - float(np.clip(action[3], -1, 1))) / 2.0
+        # MuJoCo never writes ctrl, so the finger servos hold this until the next action.
+        self._ctrl_finger[:] = self.finger_target
 
     def physics_step(self, fresh: bool) -> None:
         m, d = self.model, self.data
         if not fresh:
             mujoco.mj_step1(m, d)
-        self._finger_q[:] = d.qpos[self._finger_qpos]
-        d.ctrl[self._arm_act] = self.osc.torques(d, self.target, TCP_DOWN)
-        d.ctrl[self._finger_act] = self.finger_target
+        self.osc.torques(d, self.target, TCP_DOWN, self._ctrl_arm)
         mujoco.mj_step2(m, d)
         self._epoch += 1
 
     def refresh(self) -> None:
         mujoco.mj_forward(self.model, self.data)
         self._epoch += 1
-        self._finger_q[:] = self.data.qpos[self._finger_qpos]
 
     # ------------------------------------------------------------------ sensors
 
@@ -105,8 +107,8 @@ class CoarseSim:
 
     def _proprio(self) -> np.ndarray:
         out = np.empty(4, np.float32)
-        out[:3] = self.data.site_xpos[self.h.tcp_site]
-        out[3] = self._finger_q.sum()
+        out[:3] = self._tcp_pos
+        out[3] = self._finger_len.sum()
         return out
 
     def _camera_frames(self) -> list[np.ndarray]:
@@ -131,7 +133,7 @@ class CoarseSim:
         out: dict[str, Any] = {
             "tcp": d.site_xpos[h.tcp_site].copy(),
             "tcp_target": self.target.copy(),
-            "gripper_width": float(self._finger_q.sum()),
+            "gripper_width": float(self._finger_len.sum()),
             "object_pos": pos,
             "object_rot": rot,
             "touching": self.scene.touching_pads(0),
@@ -153,9 +155,9 @@ class CoarseSim:
             self._renderer = None
 
 
-def _as_slice(idx: np.ndarray) -> slice | np.ndarray:
-    """``idx`` as a slice when it is a contiguous ascending range, else unchanged."""
+def _view(arr: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """A view of ``arr[idx]`` (writes go through); ``idx`` must be a contiguous ascending range."""
     idx = np.asarray(idx)
-    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
-        return slice(int(idx[0]), int(idx[0]) + len(idx))
-    return idx
+    if not (len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx)))):
+        raise ValueError(f"indices {idx.tolist()} are not a contiguous range")
+    return arr[int(idx[0]):int(idx[0]) + len(idx)]
