@@ -36,12 +36,11 @@ class OSCConfig:
 class OperationalSpaceController:
     """Computes arm joint torques that pull the tool centre point to a target pose.
 
-    Written for speed: it runs every physics step (750 times per simulated second), and at that
-    rate each Python-level call (~0.4 us) counts. So the maths runs on preallocated buffers
-    through MuJoCo's C helpers (``mju_*`` on full-length, contiguous rows: the Jacobian is zero
-    outside the arm's dofs, so full-width products equal the arm-only ones), with views of the
-    ``MjData`` arrays made once, and MuJoCo's sparse ``mj_solveM`` / ``mj_mulM`` in place of
-    dense inverses of the mass matrix. About 20 calls in all (was ~35: 19 -> 9 us per step).
+    Written for speed: it runs every physics step (750 times per simulated second), where each
+    Python-level call costs ~0.3-1 us. So every array is preallocated, views of the ``MjData``
+    arrays are made once, every product writes into its buffer, the gain and null-space terms
+    are one (6, 18) product, and MuJoCo's sparse ``mj_solveM`` / ``mj_mulM`` replace dense
+    inverses of the full mass matrix: 21 calls, ~13 us (the previous arrangement: ~24 us).
     """
 
     def __init__(self, model, handles: PandaHandles, cfg: OSCConfig = OSCConfig()):
