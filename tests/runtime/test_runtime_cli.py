@@ -35,6 +35,8 @@ def test_run_replay_writes_metrics_and_timeline(runtime_checkpoint, tmp_path, ca
     (["--robot", "sim"], "trained on suite 'synthetic'"),
     (["--robot", "replay"], "needs --data"),
     (["--rate", "fast=0"], "STAGE=HZ"),
+    (["--rt-priority", "100"], "--rt-priority must be 0 (off) or 1-99"),
+    (["--gil-switch-interval-ms", "0"], "--gil-switch-interval-ms must be > 0"),
     (["--rate", "turbo=5", "--robot", "replay", "--data", "DATA"], "unknown stages"),
 ])
 def test_run_rejects_bad_input_cleanly(runtime_checkpoint, tmp_path, capsys, argv, message):

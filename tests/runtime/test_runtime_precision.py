@@ -150,6 +150,7 @@ def test_executor_runs_bf16_stages_and_records_the_settings() -> None:
               for s, sp in specs.items()}
     robot = ReplayRobot.periodic(specs, frames)
     cfg = ExecutorConfig(precision=PrecisionConfig("bf16"), gil_switch_interval_s=2e-4,
+                         action_rt_priority=1,
                          watchdog=WatchdogConfig(startup_grace_s=0.2, stale_periods=100,
                                                  max_consecutive_misses=10**6))
     ex = Executor(StagedConvNet(), robot, cfg)
@@ -159,6 +160,9 @@ def test_executor_runs_bf16_stages_and_records_the_settings() -> None:
     assert s["settings"]["precision"]["stages"] == ["slow", "mid"]
     assert s["settings"]["precision"]["precision"] == "bf16"
     assert s["settings"]["gil_switch_interval_s"] == 2e-4
+    # SCHED_FIFO where permitted (CAP_SYS_NICE); refused elsewhere, and then recorded as such
+    assert s["settings"]["action_rt_priority"] == 1
+    assert isinstance(s["settings"]["action_rt_priority_applied"], bool)
     assert s["stages"]["fast"]["ticks"] > 10 and robot.commands
     assert all(np.isfinite(c.target).all() for c in robot.commands)
     out = ex.stepper.outputs["mid"].newest()

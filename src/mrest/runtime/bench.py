@@ -55,6 +55,11 @@ class BenchConfig:
     """torch intra-op threads of the synchronous loop (0 = every core: its best case)."""
     background_nice: int = 0
     """OS niceness added to the slow and mid stage threads (0 = same priority as fast)."""
+    action_rt_priority: int = 0
+    """SCHED_FIFO priority of the multi-rate fast stage thread (0 = normal scheduling). The
+    synchronous loop never gets it: real-time priority helps a thread that sleeps wake on time,
+    and that loop never sleeps (compute-bound: on a quiet CPU it would change nothing, on a
+    shared one it would only take cores from other jobs)."""
     warmup_iters: int = 3
     """Untimed forward passes of every stage before measuring."""
     precision: str = "bf16"
@@ -184,6 +189,7 @@ def run_multirate(policy: StagedPolicy, cfg: BenchConfig) -> dict[str, Any]:
     ex = Executor(policy, _robot(policy),
                   ExecutorConfig(intra_op_threads=cfg.intra_op_threads, watchdog=wd,
                                  background_nice=cfg.background_nice,
+                                 action_rt_priority=cfg.action_rt_priority,
                                  precision=precision_config(cfg),
                                  gil_switch_interval_s=cfg.gil_switch_interval_s))
     res = ex.run(cfg.duration_s)
@@ -222,7 +228,7 @@ def run_sync(policy: StagedPolicy, cfg: BenchConfig) -> dict[str, Any]:
         robot.stop()
         result.update(iterations=k, seconds=(clock.now_ns() - t0) / 1e9,
                       period_ms_p50=float(np.percentile(periods, 50) / 1e6) if periods else None,
-                      intra_op_threads=threads)
+                      intra_op_threads=threads, rt_priority=0)
 
     old_switch = sys.getswitchinterval()
     sys.setswitchinterval(cfg.gil_switch_interval_s)  # as in the multi-rate mode
@@ -258,6 +264,7 @@ def run_benchmark(cfg: BenchConfig) -> dict[str, Any]:
         "native_bf16": bf16["native_bf16"],
         "precision_detail": policy.describe(),
         "gil_switch_interval_s": cfg.gil_switch_interval_s,
+        "action_rt_priority": cfg.action_rt_priority,
         "model_sizes": bench_policy.sizes(),
         "weights": "random initialisation of the paper-sized architectures: timing only",
         "targets": {"fast_hz": cfg.fast_hz, "mid_hz": cfg.mid_hz, "slow_hz": cfg.slow_hz,
@@ -292,15 +299,16 @@ def run_cli(args) -> int:
         from mrest.cli import UserError
 
         raise UserError(f"--duration must be > 0, got {args.duration}")
-    from mrest.runtime.commands.run import check_switch_interval
+    from mrest.runtime.commands.run import check_scheduling
 
-    check_switch_interval(args.gil_switch_interval_ms)
+    check_scheduling(args)
     cfg = BenchConfig(duration_s=args.duration, fast_hz=args.fast_hz, mid_hz=args.mid_hz,
                       slow_hz=args.slow_hz, image_size=args.image_size,
                       intra_op_threads=args.intra_op_threads,
                       background_nice=args.background_nice, sync_threads=args.sync_threads,
                       precision=args.precision, channels_last=args.channels_last,
-                      gil_switch_interval_s=args.gil_switch_interval_ms / 1e3)
+                      gil_switch_interval_s=args.gil_switch_interval_ms / 1e3,
+                      action_rt_priority=args.rt_priority)
     out = run_benchmark(cfg)
     text = json.dumps(out, indent=2)
     print(text)

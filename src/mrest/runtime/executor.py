@@ -67,6 +67,12 @@ class ExecutorConfig:
     """Inference precision of the heavy stages (default fp32 everywhere, channels_last conv
     weights); bf16 casts the slow and mid stages' weights in place (see
     :mod:`mrest.runtime.precision`)."""
+    action_rt_priority: int = 0
+    """SCHED_FIFO priority (1-99) of the action stage thread, 0 = normal scheduling. The
+    kernel then runs the fast loop the moment its sleep ends, ahead of every ordinary thread
+    of this and other processes (the usual practice for robot control loops; the loop uses a
+    few % of a core). Needs CAP_SYS_NICE or an rtprio limit; where refused the run goes on at
+    normal priority and ``settings["action_rt_priority_applied"]`` says so."""
     warmup_ticks: int = 2
     """Untimed ticks of every stage on zero samples before the clock starts (the first forward
     passes allocate and pick kernels, and can take many times a normal tick)."""
@@ -98,6 +104,15 @@ class RunResult:
 
 
 StatusCallback = Callable[[float, "Executor"], None]
+
+
+def realtime_thread(priority: int) -> bool:
+    """Put the calling thread under SCHED_FIFO at ``priority``; False where not permitted."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))  # 0 = this thread
+        return True
+    except (AttributeError, OSError):  # not Linux, or no CAP_SYS_NICE / rtprio limit
+        return False
 
 
 def lower_thread_priority(by: int) -> None:
@@ -132,6 +147,7 @@ class Executor:
                                  self.config.required_streams)
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
+        self._rt_applied = False
 
     # ---------------------------------------------------------------- threads
 
@@ -145,6 +161,8 @@ class Executor:
         is_action = spec.name == self.stepper.action_stage
         if self.config.background_nice and not is_action:
             lower_thread_priority(self.config.background_nice)
+        if is_action and self.config.action_rt_priority > 0:
+            self._rt_applied = realtime_thread(self.config.action_rt_priority)
         k = 0
         while True:
             if not self.clock.sleep_until(int(tick_time_ns(k, spec.rate_hz)), self._stop):
@@ -242,7 +260,9 @@ class Executor:
         return {"precision": self.policy.describe(),
                 "intra_op_threads": self.config.intra_op_threads,
                 "gil_switch_interval_s": self.config.gil_switch_interval_s,
-                "background_nice": self.config.background_nice}
+                "background_nice": self.config.background_nice,
+                "action_rt_priority": self.config.action_rt_priority,
+                "action_rt_priority_applied": self._rt_applied}
 
     def status_line(self, t_s: float) -> str:
         """One line: achieved rate per stage, fast-loop lateness, misses, rejects, trip."""

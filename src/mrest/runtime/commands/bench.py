@@ -24,7 +24,8 @@ def add_runtime_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def add_precision_arguments(p: argparse.ArgumentParser, default: str) -> None:
-    """``--precision``, ``--channels-last`` and ``--gil-switch-interval-ms`` (bench and run)."""
+    """``--precision``, ``--channels-last``, ``--gil-switch-interval-ms`` and
+    ``--rt-priority`` (shared by ``mrest bench runtime`` and ``mrest run``)."""
     p.add_argument("--precision", choices=("fp32", "bf16"), default=default,
                    help="slow and mid stages: fp32, or bf16 weights and compute with fp32 "
                         f"outputs (fast head always fp32; default {default})")
@@ -32,6 +33,9 @@ def add_precision_arguments(p: argparse.ArgumentParser, default: str) -> None:
                    help="channels_last conv weights in the slow and mid stages (default on)")
     p.add_argument("--gil-switch-interval-ms", type=float, default=0.5,
                    help="sys.setswitchinterval while running, ms (default 0.5; Python's is 5)")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="SCHED_FIFO priority 1-99 for the fast (action) loop thread, 0 = normal "
+                        "scheduling (default 0; needs CAP_SYS_NICE, else ignored and recorded)")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -48,9 +48,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def check_switch_interval(ms: float) -> None:
-    if not ms > 0:
-        raise UserError(f"--gil-switch-interval-ms must be > 0, got {ms}")
+def check_scheduling(args: argparse.Namespace) -> None:
+    """--gil-switch-interval-ms > 0 and --rt-priority in 0..99 (bench and run)."""
+    if not args.gil_switch_interval_ms > 0:
+        raise UserError(f"--gil-switch-interval-ms must be > 0, got {args.gil_switch_interval_ms}")
+    if not 0 <= args.rt_priority <= 99:
+        raise UserError(f"--rt-priority must be 0 (off) or 1-99, got {args.rt_priority}")
 
 
 def parse_rates(items: list[str]) -> dict[str, float]:
@@ -97,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
     if args.duration <= 0:
         raise UserError(f"--duration must be > 0, got {args.duration}")
     rates = parse_rates(args.rate)
+    check_scheduling(args)
     from mrest.runtime.executor import Executor, ExecutorConfig
     from mrest.runtime.plot import plot_run_timeline
     from mrest.train.checkpoint import CheckpointError, load_policy
@@ -117,7 +121,6 @@ def run(args: argparse.Namespace) -> int:
                         f"{[s.name for s in policy.stages]}")
     if args.stale_periods <= 0 or args.max_misses < 1:
         raise UserError("--stale-periods must be > 0 and --max-misses >= 1")
-    check_switch_interval(args.gil_switch_interval_ms)
     from mrest.runtime.precision import PrecisionConfig, cpu_bf16_support
     from mrest.runtime.watchdog import WatchdogConfig
 
@@ -128,7 +131,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = ExecutorConfig(rates_hz=rates, intra_op_threads=args.intra_op_threads, watchdog=wd,
                          precision=PrecisionConfig(args.precision,
                                                    channels_last=args.channels_last),
-                         gil_switch_interval_s=args.gil_switch_interval_ms / 1e3)
+                         gil_switch_interval_s=args.gil_switch_interval_ms / 1e3,
+                         action_rt_priority=args.rt_priority)
     ex = Executor(policy, robot, cfg, instruction=instruction)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
