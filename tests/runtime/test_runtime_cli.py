@@ -12,12 +12,15 @@ from mrest.cli import main
 torch.set_num_threads(1)
 
 
-def test_run_replay_writes_metrics_and_timeline(runtime_checkpoint, tmp_path, capsys) -> None:
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_run_replay_writes_metrics_and_timeline(runtime_checkpoint, tmp_path, capsys,
+                                                precision) -> None:
     ckpt, data, clip = runtime_checkpoint
     out = tmp_path / "out"
     rc = main(["run", "--checkpoint", str(ckpt), "--robot", "replay", "--data", str(data),
                "--duration", "1.5", "--out", str(out), "--vlm-path", str(clip),
-               "--rate", "fast=100", "--stale-periods", "50", "--max-misses", "1000"])
+               "--rate", "fast=100", "--stale-periods", "50", "--max-misses", "1000",
+               "--precision", precision])
     err = capsys.readouterr().err
     assert rc == 0, err
     m = json.loads((out / "metrics.json").read_text())
@@ -29,6 +32,8 @@ def test_run_replay_writes_metrics_and_timeline(runtime_checkpoint, tmp_path, ca
                                                  "force_torque", "proprio"}
     assert m["trip"] is None and (out / "timeline.png").stat().st_size > 10_000
     assert "fast" in err and "Hz" in err  # the status line
+    assert m["settings"]["precision"]["precision"] == precision
+    assert m["settings"]["precision"]["stages"] == ["slow", "mid"]
 
 
 @pytest.mark.parametrize("argv, message", [
