@@ -88,9 +88,12 @@ class KeypointHead(nn.Module):
         mean = (labels.float() * v).sum(0) / v.sum(0).clamp(min=1.0)
         self.centre.copy_(mean)
 
+    def offsets(self, tokens: torch.Tensor) -> torch.Tensor:
+        """(B, K, W) -> (B, K, 2) predictions relative to ``centre``, in units of ``scale_m``."""
+        return torch.stack([p(tokens[:, k]) for k, p in enumerate(self.proj)], dim=1)
+
     def forward(self, tokens: torch.Tensor) -> torch.Tensor:
-        off = torch.stack([p(tokens[:, k]) for k, p in enumerate(self.proj)], dim=1)
-        return self.centre + off * self.scale_m                      # (B, K, 2)
+        return self.centre + self.offsets(tokens) * self.scale_m    # (B, K, 2)
 
     def loss(self, tokens: torch.Tensor, labels: torch.Tensor, valid: torch.Tensor
              ) -> torch.Tensor:

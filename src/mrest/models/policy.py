@@ -160,8 +160,10 @@ class MResTPolicy(nn.Module):
         self.vector_embed = VectorEmbed(in_dim, w)
         self.vector_missing = nn.ParameterDict(
             {s: nn.Parameter(torch.zeros(d)) for s, d in dims.items()})
-        self.head = ActionHead((self.mid_tokens + 1) * w, self.action_dim, cfg.head_hidden,
-                               cfg.head_layers)
+        # with keypoints the head also reads their world (x, y) as numbers: moving toward a
+        # point is then nearly linear in (keypoint, proprio) instead of buried in a token
+        self.head = ActionHead((self.mid_tokens + 1) * w + 2 * self.n_keypoints,
+                               self.action_dim, cfg.head_hidden, cfg.head_layers)
         self.normalizer = Normalizer({**dims, action_stream: self.action_dim})
         self._text_cache: dict[str, torch.Tensor] = {}
         self.gripper_loss_weight = 1.0
@@ -303,7 +305,11 @@ class MResTPolicy(nn.Module):
             mid_out = self.mid_missing.expand(bsz, -1, -1)
         else:
             mid_out = self._fill(mid_out.to(self.device), mid_missing, self.mid_missing)
-        return self.head(torch.cat([mid_out.flatten(1), vec], dim=1))
+        parts = [mid_out.flatten(1), vec]
+        if self.keypoint_head is not None:
+            kp = self.keypoint_head.offsets(mid_out[:, 2:2 + self.n_keypoints])  # (B, K, 2)
+            parts.append(kp.flatten(1))
+        return self.head(torch.cat(parts, dim=1))
 
     def to_action(self, raw: torch.Tensor) -> torch.Tensor:
         """(B, A) head outputs -> (B, A) action in env units."""
