@@ -74,6 +74,7 @@ def test_bench_runtime_json_keys(tmp_path) -> None:
     assert d["fast_hz"] > d["sync_hz"]
     assert d["precision"] == "bf16" and isinstance(d["native_bf16"], bool)  # the default
     assert d["precision_detail"]["stages"] == ["slow", "mid"]
+    assert d["runtime_settings"]["precision"] == d["precision_detail"]
     assert d["stages"]["fast"]["achieved_hz"] == d["fast_hz"]
 
 

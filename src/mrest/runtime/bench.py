@@ -265,6 +265,7 @@ def run_benchmark(cfg: BenchConfig) -> dict[str, Any]:
         "precision_detail": policy.describe(),
         "gil_switch_interval_s": cfg.gil_switch_interval_s,
         "action_rt_priority": cfg.action_rt_priority,
+        "runtime_settings": multi["settings"],
         "model_sizes": bench_policy.sizes(),
         "weights": "random initialisation of the paper-sized architectures: timing only",
         "targets": {"fast_hz": cfg.fast_hz, "mid_hz": cfg.mid_hz, "slow_hz": cfg.slow_hz,
