@@ -90,9 +90,10 @@ class _StreamBuffer:
         self.n = 0
 
     def clear(self) -> None:
-        self.data[: self.n] = 0
-        self.t_ns[: self.n] = PAD_T_NS
-        self.n = 0
+        if self.n:  # most ticks carry no camera frame: nothing to clear
+            self.data[: self.n] = 0
+            self.t_ns[: self.n] = PAD_T_NS
+            self.n = 0
 
     def add(self, t_ns: int, sample: np.ndarray) -> None:
         if self.n >= self.t_ns.shape[0]:
@@ -284,9 +285,10 @@ class MultiRateEnv(gym.Env):
 
     def step(self, action):
         action = np.asarray(action, dtype=np.float32).reshape(self.action_space.shape)
-        if not np.all(np.isfinite(action)):
+        if not np.isfinite(action).all():
             raise ValueError(f"non-finite action {action}")
-        action = np.clip(action, self.action_space.low, self.action_space.high)
+        # == np.clip (for finite values), without its ~2 us Python wrapper
+        action = np.minimum(np.maximum(action, self.action_space.low), self.action_space.high)
         self._set_action(action)
         self._k += 1
         self._advance_to(self.time_ns)

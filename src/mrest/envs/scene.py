@@ -214,6 +214,9 @@ class TableTopScene:
                               for s in ("left", "right")])
         self.active: list[Placement] = []
         self._slot_geom_owner = np.full(m.ngeom, -1)
+        self._owner_list: list[int] = self._slot_geom_owner.tolist()
+        self._pad_side = [0] * m.ngeom  # 1: left finger pad, 2: right
+        self._pad_side[self.pads[0]], self._pad_side[self.pads[1]] = 1, 2
 
     def _restrict_collision_to_variants(self) -> None:
         """Let collision detection see only the switched-on variant of each slot.
@@ -283,6 +286,7 @@ class TableTopScene:
         for r, (x, y) in receptacles.items():
             m.body_pos[self.receptacle_body[r]] = [x, y, lib.TABLE_TOP_Z]
         self.active = list(placements)
+        self._owner_list = self._slot_geom_owner.tolist()
         mujoco.mj_setConst(m, d)  # masses changed; also uses d as scratch
         mujoco.mj_resetData(m, d)
         for i, qpos in poses.items():
@@ -297,7 +301,18 @@ class TableTopScene:
     def touching_pads(self, i: int) -> tuple[bool, bool]:
         """Whether slot ``i``'s object touches the (left, right) finger pad now."""
         d = self.data
-        g1, g2 = d.contact.geom1[: d.ncon], d.contact.geom2[: d.ncon]
-        mine1, mine2 = self._slot_geom_owner[g1] == i, self._slot_geom_owner[g2] == i
-        other = np.concatenate([g2[mine1], g1[mine2]])
-        return bool((other == self.pads[0]).any()), bool((other == self.pads[1]).any())
+        n = d.ncon
+        if not n:
+            return False, False
+        # A Python loop over the few contacts beats a chain of numpy calls on tiny arrays.
+        owner, side = self._owner_list, self._pad_side
+        left = right = False
+        for a, b in d.contact.geom[:n].tolist():
+            if owner[a] == i:
+                s = side[b]
+            elif owner[b] == i:
+                s = side[a]
+            else:
+                continue
+            left, right = left or s == 1, right or s == 2
+        return left, right

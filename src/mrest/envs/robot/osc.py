@@ -49,17 +49,19 @@ class OperationalSpaceController:
                 and np.array_equal(handles.arm_qpos, np.arange(7))):
             raise ValueError("the Panda must be the first tree of the model (arm dofs 0..6)")
         nv = model.nv
-        self._jac = np.zeros((6, nv))  # [J_pos; J_rot], zero outside the arm's dofs
+        # Full-width (6, nv) rows: contiguous, so products need no copies, and exact, since the
+        # TCP Jacobian is zero outside the arm's dofs 0..6.
+        self._jac = np.zeros((6, nv))  # [J_pos; J_rot]
         self._jacp, self._jacr = self._jac[:3], self._jac[3:]
-        self._J = self._jac[:, :7]  # (6, 7); the arm's dofs come first
         self._minv_jt = np.zeros((6, nv))  # rows: (M^-1 J^T)^T
-        self._minv_jt7 = self._minv_jt[:, :7]
-        self._minv_jt7_t = self._minv_jt7.T
-        self._vec = np.zeros(nv)  # posture acceleration, arm dofs only
+        self._minv_jt_t = self._minv_jt.T
+        self._vec = np.zeros(nv)  # posture acceleration, arm dofs only (the rest stays 0)
         self._vec7 = self._vec[:7]
         self._tmp7 = np.zeros(7)
-        self._mvec = np.zeros(nv)  # M @ vec
-        self._mvec7 = self._mvec[:7]
+        self._mvec = np.zeros(nv)  # M @ vec; its arm part is the posture torque tau_p
+        self._mvec7, self._mvec_rest = self._mvec[:7], self._mvec[7:]
+        self._jty = np.zeros(nv)
+        self._jty7 = self._jty[:7]
         kd_pos = 2 * cfg.damping_ratio * np.sqrt(cfg.kp_pos)
         kd_rot = 2 * cfg.damping_ratio * np.sqrt(cfg.kp_rot)
         self._kp_null, self._kd_null = cfg.kp_null, 2 * np.sqrt(cfg.kp_null)
@@ -70,7 +72,7 @@ class OperationalSpaceController:
         # s = [err (6); J qdot (6); J M^-1 tau_p (6)] and acc = gains @ s, i.e.
         # acc = Kp err - Kd J qdot - J M^-1 tau_p in one product.
         self._s = np.zeros(18)
-        self._err, self._err_pos, self._err_rot = self._s[:6], self._s[:3], self._s[3:6]
+        self._err_pos, self._err_rot = self._s[:3], self._s[3:6]
         self._jqd, self._jminv_tp = self._s[6:12], self._s[12:]
         self._gains = np.hstack([np.diag([cfg.kp_pos] * 3 + [cfg.kp_rot] * 3),
                                  -np.diag([kd_pos] * 3 + [kd_rot] * 3), -np.eye(6)])
@@ -85,7 +87,7 @@ class OperationalSpaceController:
         """Views of the ``data`` arrays read every step (making a view costs ~0.5 us)."""
         s = self.h.tcp_site
         self._data = data
-        self._qpos7, self._qvel7 = data.qpos[:7], data.qvel[:7]
+        self._qpos7, self._qvel, self._qvel7 = data.qpos[:7], data.qvel, data.qvel[:7]
         self._xpos, self._xmat = data.site_xpos[s], data.site_xmat[s]
         self._xmat33 = self._xmat.reshape(3, 3)
         self._bias7 = data.qfrc_bias[:7]
@@ -102,11 +104,11 @@ class OperationalSpaceController:
         if data is not self._data:
             self._bind(data)
         m = self.model
-        J, minv_jt7, lam_inv = self._J, self._minv_jt7, self._lam_inv
+        jac, minv_jt, lam_inv = self._jac, self._minv_jt, self._lam_inv
         mujoco.mj_jacSite(m, data, self._jacp, self._jacr, self.h.tcp_site)
-        mujoco.mj_solveM(m, data, self._minv_jt, self._jac)
+        mujoco.mj_solveM(m, data, minv_jt, jac)
         # Lambda^-1 = J M^-1 J^T (6, 6), factorised once, solved once below.
-        np.dot(J, self._minv_jt7_t, lam_inv)
+        jac.dot(self._minv_jt_t, lam_inv)
         lam_inv += self._eye6
         mujoco.mju_cholFactor(lam_inv, 0.0)
 
@@ -117,8 +119,8 @@ class OperationalSpaceController:
             mujoco.mju_mat2Quat(self._target_quat, np.ascontiguousarray(target_rot).ravel())
             self._last_rot = target_rot
         mujoco.mju_subQuat(self._rotvec, self._target_quat, self._quat)  # in the TCP frame
-        np.dot(self._xmat33, self._rotvec, self._err_rot)
-        np.dot(J, self._qvel7, self._jqd)
+        self._xmat33.dot(self._rotvec, self._err_rot)
+        jac.dot(self._qvel, self._jqd)
 
         # Null-space posture torque tau_p = M (kp_null (q0 - q) - kd_null qdot), then one
         # solve with the task-space inertia Lambda = (J M^-1 J^T)^-1:
@@ -129,12 +131,12 @@ class OperationalSpaceController:
         np.multiply(self._qvel7, self._kd_null, tmp7)
         vec7 -= tmp7
         mujoco.mj_mulM(m, data, self._mvec, self._vec)
-        tau_p = self._mvec7  # the posture torque acts on the arm's joints only
-        np.dot(minv_jt7, tau_p, self._jminv_tp)
-        np.dot(self._gains, self._s, self._acc)  # Kp err - Kd J qdot - J M^-1 tau_p
+        self._mvec_rest.fill(0.0)  # tau_p drives the arm's joints only, not the fingers
+        minv_jt.dot(self._mvec, self._jminv_tp)
+        self._gains.dot(self._s, self._acc)  # Kp err - Kd J qdot - J M^-1 tau_p
         mujoco.mju_cholSolve(self._y, lam_inv, self._acc)
+        self._y.dot(jac, self._jty)
         tau = self._tau if out is None else out
-        np.dot(self._y, J, tau)
-        tau += tau_p
+        np.add(self._jty7, self._mvec7, tau)
         tau += self._bias7
         return tau

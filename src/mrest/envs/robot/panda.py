@@ -64,6 +64,35 @@ def _mesh_assets() -> dict[str, bytes]:
     return assets
 
 
+LOWPOLY_VERTICES = 24
+"""Points kept per link for ``visual="lowpoly"`` (their convex hull has ~44 faces)."""
+
+
+def _stl_vertices(data: bytes) -> np.ndarray:
+    """(N, 3) distinct vertices of a binary STL file."""
+    n = int(np.frombuffer(data, np.uint32, 1, 80)[0])
+    rows = np.frombuffer(data, np.dtype([("n", "<f4", 3), ("v", "<f4", (3, 3)), ("a", "<u2")]),
+                         n, 84)
+    return np.unique(rows["v"].reshape(-1, 3).astype(np.float64), axis=0)
+
+
+@cache
+def _lowpoly_vertices(part: str, k: int = LOWPOLY_VERTICES) -> tuple[float, ...]:
+    """``k`` vertices of the link's collision hull, spread by farthest-point sampling.
+
+    MuJoCo draws a vertex-only mesh as its convex hull: ~44 faces instead of 200-300. Software
+    OpenGL spends most of a third-person frame transforming the arm's vertices, and at 96 px the
+    coarser silhouette is hard to tell apart.
+    """
+    v = _stl_vertices(_mesh_assets()[f"collision_{part}.stl"])
+    chosen = [int(np.argmax(np.linalg.norm(v - v.mean(0), axis=1)))]
+    dist = np.linalg.norm(v - v[chosen[0]], axis=1)
+    for _ in range(min(k, len(v)) - 1):
+        chosen.append(int(np.argmax(dist)))
+        dist = np.minimum(dist, np.linalg.norm(v - v[chosen[-1]], axis=1))
+    return tuple(v[chosen].ravel().tolist())
+
+
 def _link(i: int, pos: str, orient: str, joint_range: str, mass: float, damping: float,
           inner: str, viz: str) -> str:
     collide = i >= 5
@@ -98,11 +127,14 @@ def panda_xml(visual: str = "hull") -> str:
 
     ``visual="hull"`` draws the links with their convex collision hulls (~200 triangles each):
     software OpenGL renders a frame with them in well under a millisecond, against tens of
-    milliseconds for the ~150k-triangle visual meshes (``visual="mesh"``).
+    milliseconds for the ~150k-triangle visual meshes (``visual="mesh"``). ``visual="lowpoly"``
+    draws hulls of :data:`LOWPOLY_VERTICES` points of each collision hull (~44 triangles),
+    which takes the cpu preset's two-camera instant from ~0.69 to ~0.54 ms. Collisions always
+    use the collision hulls.
     """
-    if visual not in ("hull", "mesh"):
-        raise ValueError(f"visual must be 'hull' or 'mesh', got {visual!r}")
-    viz = "collision" if visual == "hull" else "visual"
+    if visual not in ("lowpoly", "hull", "mesh"):
+        raise ValueError(f"visual must be 'lowpoly', 'hull' or 'mesh', got {visual!r}")
+    viz = {"lowpoly": "lowpoly", "hull": "collision", "mesh": "visual"}[visual]
     hand = f"""
       <body name="panda_hand">
         <inertial pos="0 0 0.14" mass="0.82" diaginertia="0.003 0.0025 0.0017"/>
@@ -133,9 +165,13 @@ def panda_xml(visual: str = "hull") -> str:
         f'<position name="grip_{j.rsplit("_", 1)[1]}" joint="{j}" kp="1500" '
         f'ctrlrange="0 {FINGER_MAX}" '
         f'forcerange="-{GRIP_FORCE} {GRIP_FORCE}"/>' for j in FINGER_JOINTS)
-    kinds = ("collision",) if visual == "hull" else ("visual", "collision")
+    kinds = ("visual", "collision") if visual == "mesh" else ("collision",)
     meshes = "\n".join(
         f'<mesh name="{k}_{p}" file="{k}_{p}.stl"/>' for p in _MESHES for k in kinds)
+    if visual == "lowpoly":  # vertex-only meshes: MuJoCo draws their convex hulls
+        for p in _MESHES:
+            points = " ".join(f"{x:.6g}" for x in _lowpoly_vertices(p))
+            meshes += f'\n<mesh name="lowpoly_{p}" vertex="{points}"/>'
     return f"""
 <mujoco model="panda">
   <compiler angle="radian" autolimits="true"/>
@@ -253,15 +289,40 @@ def compensated_wrench(model, data, h: PandaHandles) -> np.ndarray:
     space that is the subtree's weight (and its moment about the site). Subtracting the static
     gravity wrench leaves contact forces (plus small inertial terms while accelerating), so the
     reading is about 0 in free space, like a tared real F/T sensor with load compensation.
+    (:class:`WristWrench` computes the same with its buffers made once.)
     """
-    sd = data.sensordata
-    rot_t = data.site_xmat[h.ft_site].reshape(3, 3).T  # world -> sensor frame
-    wx, wy, wz = (model.body_subtreemass[h.hand_body] * model.opt.gravity).tolist()  # N
-    ax, ay, az = (data.subtree_com[h.hand_body] - data.site_xpos[h.ft_site]).tolist()
-    # At rest in free space MuJoCo reports raw = R^T(-w) and R^T(a x -w); add them back.
-    # (Scalar maths: numpy is slow on 3-vectors, and this runs at 250 Hz.)
-    moment = (ay * wz - az * wy, az * wx - ax * wz, ax * wy - ay * wx)
-    out = np.empty(6, np.float32)
-    out[:3] = sd[h.force_adr:h.force_adr + 3] + np.dot(rot_t, (wx, wy, wz))
-    out[3:] = sd[h.torque_adr:h.torque_adr + 3] + np.dot(rot_t, moment)
-    return out
+    return WristWrench(model, data, h)()
+
+
+class WristWrench:
+    """Reads :func:`compensated_wrench` of one ``(model, data)``, fast (it runs at 250 Hz).
+
+    The views of ``data`` and the hand's weight are taken at construction (the hand's mass
+    and gravity never change in the suites); each reading is then 5 array calls, not ~20.
+    """
+
+    def __init__(self, model, data, h: PandaHandles):
+        if h.torque_adr != h.force_adr + 3:
+            raise ValueError("the force and torque sensors must be adjacent")
+        self._raw = data.sensordata[h.force_adr:h.force_adr + 6]  # [force; torque]
+        self._rot = data.site_xmat[h.ft_site].reshape(3, 3)  # sensor -> world
+        self._com = data.subtree_com[h.hand_body]
+        self._site = data.site_xpos[h.ft_site]
+        self._w = tuple((model.body_subtreemass[h.hand_body] * model.opt.gravity).tolist())  # N
+        # rows of _c: the weight w and its moment a x w about the site (world frame); then
+        # _c @ R = [(R^T w)^T; (R^T (a x w))^T], which is what the sensor reads at rest, negated.
+        self._c = np.zeros((2, 3))
+        self._c[0] = self._w
+        self._a = np.zeros(3)
+        self._comp = np.zeros((2, 3))
+        self._comp6 = self._comp.reshape(6)
+
+    def __call__(self) -> np.ndarray:
+        np.subtract(self._com, self._site, self._a)
+        ax, ay, az = self._a.tolist()
+        wx, wy, wz = self._w
+        self._c[1] = (ay * wz - az * wy, az * wx - ax * wz, ax * wy - ay * wx)
+        self._c.dot(self._rot, self._comp)
+        out = np.empty(6, np.float32)
+        np.add(self._raw, self._comp6, out)
+        return out

@@ -90,8 +90,10 @@ class CoarseConfig:
     """Gains of the operational-space controller."""
     wrist_fovy: float = 70.0
     """Vertical field of view of the wrist camera (degrees)."""
-    robot_visual: str = "hull"
-    """``hull`` (fast convex hulls) or ``mesh`` (detailed meshes, slow on software GL)."""
+    robot_visual: str = "lowpoly"
+    """How the arm is drawn: ``lowpoly`` (hulls of 24 points per link, ~44 faces: fastest),
+    ``hull`` (the links' collision hulls, 200-300 faces) or ``mesh`` (the detailed meshes, slow
+    on software GL). Physics always uses the collision hulls."""
     low_poly: bool = True
     """Coarse tessellation of primitives (4x cheaper frames on software GL; see render.py)."""
     render_size: int = 224
@@ -221,14 +223,14 @@ class CoarseEnv(MultiRateEnv):
             return False
         pos, _ = self.sim.scene.slot_pose(0)
         if ep.task == "pick_up":
-            left, right = self.sim.scene.touching_pads(0)
+            left, right = self.sim.target_touching_pads()
             return bool(pos[2] > PICK_UP_HEIGHT and left and right)
         if ep.task == "push":
             return pushed_enough(ep, pos)
         assert ep.goal is not None
         if not in_receptacle(ep.goal, ep.receptacles[ep.goal], pos):
             return False
-        return not any(self.sim.scene.touching_pads(0))
+        return not any(self.sim.target_touching_pads())
 
     def _after_tick(self) -> None:
         if self._target_moved_ns is None:

@@ -15,7 +15,7 @@ from mrest.envs.robot.panda import (
     Q_HOME,
     TCP_DOWN,
     PandaHandles,
-    compensated_wrench,
+    WristWrench,
 )
 from mrest.envs.scene import TableTopScene
 
@@ -45,6 +45,7 @@ class CoarseSim:
         self._renderer: MultiCameraRenderer | None = None
         self._epoch = 0  # bumps whenever the state the derived quantities describe changes
         self._frames: tuple[int, list[np.ndarray]] = (-1, [])
+        self._touch: tuple[int, tuple[bool, bool]] = (-1, (False, False))
         # Views made once (each costs ~0.5 us, in a loop that runs 750 times per simulated
         # second). The finger servos' actuator lengths are the finger joint positions, computed
         # by mj_step1 and left alone by mj_step2: they describe the start of the step, like the
@@ -61,7 +62,7 @@ class CoarseSim:
                 lambda: self._camera_frames()[0]),
             "wrist_rgb": (lambda: blank_wr) if cfg.blank_cameras else (
                 lambda: self._camera_frames()[1]),
-            "force_torque": lambda: compensated_wrench(self.model, self.data, self.h),
+            "force_torque": WristWrench(self.model, self.data, self.h),
             "proprio": self._proprio,
         }
 
@@ -82,9 +83,14 @@ class CoarseSim:
         """Apply the speed, lead and workspace limits, then hold the command (one place)."""
         tcp = self._tcp_pos
         lead = self.cfg.max_lead
-        target = np.clip(self.target + action[:3], tcp - lead, tcp + lead)
-        self.target = np.clip(target, self._lo, self._hi)
-        self.finger_target = FINGER_MAX * (1.0 - float(np.clip(action[3], -1, 1))) / 2.0
+        # np.clip's Python wrapper costs ~2 us a call; the ufuncs do the same clipping.
+        target = np.add(self.target, action[:3])
+        np.minimum(target, tcp + lead, out=target)
+        np.maximum(target, tcp - lead, out=target)
+        np.minimum(target, self._hi, out=target)
+        self.target = np.maximum(target, self._lo, out=target)
+        grip = min(max(float(action[3]), -1.0), 1.0)
+        self.finger_target = FINGER_MAX * (1.0 - grip) / 2.0
         # MuJoCo never writes ctrl, so the finger servos hold this until the next action.
         self._ctrl_finger[:] = self.finger_target
 
@@ -108,8 +114,15 @@ class CoarseSim:
     def _proprio(self) -> np.ndarray:
         out = np.empty(4, np.float32)
         out[:3] = self._tcp_pos
-        out[3] = self._finger_len.sum()
+        out[3] = self._finger_len[0] + self._finger_len[1]
         return out
+
+    def target_touching_pads(self) -> tuple[bool, bool]:
+        """Whether the target object touches the (left, right) finger pad (cached per state:
+        the success test and the expert both ask every tick)."""
+        if self._touch[0] != self._epoch:
+            self._touch = (self._epoch, self.scene.touching_pads(0))
+        return self._touch[1]
 
     def _camera_frames(self) -> list[np.ndarray]:
         """Both camera images of the current instant (rendered together once, then cached)."""
@@ -133,10 +146,10 @@ class CoarseSim:
         out: dict[str, Any] = {
             "tcp": d.site_xpos[h.tcp_site].copy(),
             "tcp_target": self.target.copy(),
-            "gripper_width": float(self._finger_len.sum()),
+            "gripper_width": float(self._finger_len[0] + self._finger_len[1]),
             "object_pos": pos,
             "object_rot": rot,
-            "touching": self.scene.touching_pads(0),
+            "touching": self.target_touching_pads(),
         }
         if episode is not None:
             fp = episode.target.footprint
