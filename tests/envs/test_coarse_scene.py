@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
-import mujoco
 import numpy as np
 
-import mrest.envs  # noqa: F401
+import mrest.envs  # noqa: F401  (sets MUJOCO_GL before mujoco is first imported)
 from mrest.envs.robot.panda import Q_HOME
 from mrest.envs.scene import VARIANTS, TableTopScene
 from mrest.envs.suites.coarse_tasks import sample_episode
 
 
-def _contacts(d: mujoco.MjData) -> list[tuple]:
+def _contacts(d) -> list[tuple]:
     c = d.contact
     return [(tuple(c.geom[k]), c.dist[k], tuple(c.pos[k]), tuple(c.frame[k]))
             for k in range(d.ncon)]
@@ -36,6 +35,8 @@ def test_restricted_collision_finds_the_same_contacts_as_mujocos_default():
     # of every kind (object-table, object-object, hand-object). At each sampled state the
     # all-pairs path over the switched-on geoms and MuJoCo's mid phase over every geom must
     # find the same contacts, in the same order.
+    import mujoco
+
     fast, full = TableTopScene(), TableTopScene(variant_collision_only=False)
     ep = sample_episode(np.random.default_rng(0), "heldout-geometry", ("pick_place",), (5, 5))
     for s in (fast, full):
@@ -54,3 +55,27 @@ def test_restricted_collision_finds_the_same_contacts_as_mujocos_default():
         owners = m.geom_bodyid[d.contact.geom[: d.ncon]]
         slot_contacts += int(np.isin(owners, fast.slot_body).any(axis=1).sum())
     assert slot_contacts > 50
+
+
+def test_the_static_camera_never_sees_the_floor():
+    # The floor is drawn for the wrist camera only (WRIST_ONLY_GROUP): the table hides it from
+    # the static camera, so showing it there changes no pixel.
+    import mujoco
+
+    from mrest.envs.scene import WRIST_ONLY_GROUP
+    from mrest.envs.suites.coarse import CoarseEnv
+
+    env = CoarseEnv(render_size=128)
+    try:
+        env.reset(seed=2)
+        sim = env.sim
+        sim.render_camera("third_person", 128, 128)  # builds the renderer
+        view = [("third_person", 128, 128)]
+        without = sim._renderer.render_many(sim.data, view)[0]
+        with_floor = sim._renderer.render_many(
+            sim.data, view, show_groups={"third_person": (WRIST_ONLY_GROUP,)})[0]
+        np.testing.assert_array_equal(without, with_floor)
+        floor = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_GEOM, "floor")
+        assert sim.model.geom_group[floor] == WRIST_ONLY_GROUP
+    finally:
+        env.close()

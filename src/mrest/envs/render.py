@@ -81,13 +81,15 @@ class MultiCameraRenderer:
         return self.render_many(data, [(cam_id, height, width)])[0]
 
     def render_many(self, data: mujoco.MjData, views: list[tuple[str | int, int, int]],
-                    skip_groups: dict[str | int, tuple[int, ...]] | None = None
+                    skip_groups: dict[str | int, tuple[int, ...]] | None = None,
+                    show_groups: dict[str | int, tuple[int, ...]] | None = None
                     ) -> list[np.ndarray]:
         """Render several (camera, height, width) views side by side, read back at once.
 
         Software OpenGL rasterises lazily, so each read-back is a full pipeline flush; one read
         for all cameras of an instant costs less than one per camera. ``skip_groups`` maps a
-        camera to geom groups it cannot see anyway (fewer draw calls).
+        camera to geom groups it cannot see anyway (fewer draw calls); ``show_groups`` to
+        normally hidden groups (3-5) it draws, e.g. scenery that only that camera can see.
         """
         total_w, max_h = sum(v[2] for v in views), max(v[1] for v in views)
         if total_w > self.model.vis.global_.offwidth or max_h > self.model.vis.global_.offheight:
@@ -105,12 +107,18 @@ class MultiCameraRenderer:
                 raise KeyError(f"no camera named {camera!r}")
             self._camera.fixedcamid = cam_id
             skip = (skip_groups or {}).get(camera, ())
+            show = (show_groups or {}).get(camera, ())
+            groups = self._option.geomgroup
             for g in skip:
-                self._option.geomgroup[g] = 0
+                groups[g] = 0
+            for g in show:
+                groups[g] = 1
             mujoco.mjv_updateScene(self.model, data, self._option, None, self._camera,
                                    mujoco.mjtCatBit.mjCAT_ALL.value, self._scene)
             for g in skip:
-                self._option.geomgroup[g] = 1
+                groups[g] = 1
+            for g in show:
+                groups[g] = 0
             rect = mujoco.MjrRect(x, 0, width, height)
             mujoco.mjr_render(rect, self._scene, self._ctx)
             rects.append((x, height, width))

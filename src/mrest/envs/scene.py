@@ -23,6 +23,9 @@ from mrest.envs.robot.panda import TCP_OFFSET, panda_spec
 VARIANTS: tuple[tuple[str, str], ...] = tuple(itertools.product(lib.CATEGORIES, lib.SIZES))
 HIDDEN_GROUP = 5
 """Geom group of switched-off variants; renderers hide it."""
+WRIST_ONLY_GROUP = 4
+"""Geom group of scenery only the wrist camera can see: the floor, which the table hides from
+the static camera in every state (drawing it there cost ~7% of a two-camera instant)."""
 
 BIN_INNER_HALF = 0.085
 BIN_WALL_H = 0.06
@@ -157,6 +160,7 @@ def build_scene_spec(n_slots: int, third_person: CameraSpec, wrist_fovy: float,
     spec.option.timestep = 1.0 / physics_hz
     spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_SLEEP
     lib.add_table(spec)
+    spec.geom("floor").group = WRIST_ONLY_GROUP
     _add_receptacles(spec)
     _add_slots(spec, n_slots)
     lib.add_camera(spec.worldbody, "third_person", third_person)

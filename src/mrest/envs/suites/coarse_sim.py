@@ -17,11 +17,16 @@ from mrest.envs.robot.panda import (
     PandaHandles,
     WristWrench,
 )
-from mrest.envs.scene import TableTopScene
+from mrest.envs.scene import WRIST_ONLY_GROUP, TableTopScene
 
 if TYPE_CHECKING:
     from mrest.envs.suites.coarse import CoarseConfig
     from mrest.envs.suites.coarse_tasks import CoarseEpisode
+
+
+# The wrist camera never sees the arm's links; only it can see the floor (see scene.py).
+_CAMERA_GROUPS = {"skip_groups": {"wrist": (ARM_VISUAL_GROUP,)},
+                  "show_groups": {"wrist": (WRIST_ONLY_GROUP,)}}
 
 
 class CoarseSim:
@@ -132,13 +137,14 @@ class CoarseSim:
             views = [("third_person", *self.cfg.third_person_size),
                      ("wrist", *self.cfg.wrist_size)]
             self._frames = (self._epoch, self._renderer.render_many(
-                self.data, views, skip_groups={"wrist": (ARM_VISUAL_GROUP,)}))
+                self.data, views, **_CAMERA_GROUPS))
         return self._frames[1]
 
     def render_camera(self, camera: str, height: int, width: int) -> np.ndarray:
         if self._renderer is None:
             self._renderer = MultiCameraRenderer(self.model)
-        return self._renderer.render(self.data, camera, height, width)
+        return self._renderer.render_many(self.data, [(camera, height, width)],
+                                          **_CAMERA_GROUPS)[0]
 
     def privileged_state(self, episode: CoarseEpisode | None) -> dict[str, Any]:
         d, h = self.data, self.h
