@@ -1,6 +1,7 @@
 """Training throughput: frozen-feature cache + rate-aware batches vs the naive loop.
 
-Same run, same data, same policy (``cpu`` preset), same number of steps each:
+Same run, same data, same policy (``cpu`` preset; each arm trains its own copy), the same
+number of steps each, taken alternately so that both arms see the same machine load:
 
 * ``cached_grouped``: third-person VLM tokens read from the feature cache (computed once,
   timed separately as a one-off cost), batches of whole groups of control ticks that share a
@@ -8,7 +9,11 @@ Same run, same data, same policy (``cpu`` preset), same number of steps each:
 * ``naive``: the VLM recomputed for every sample, independent random control ticks, the whole
   chain run per sample.
 
-A step is batch assembly + forward + backward + AdamW. Prints JSON with the ratio.
+A step is what ``mrest train`` runs: batch assembly + ``mrest.train.loop.train_step`` (forward,
+backward, gradient clipping, AdamW, with the training config's optimiser kernel). Both arms
+share every setting that is not caching or grouping: the same policy, optimiser, and image
+streams held in RAM (``train.preload_images_mib``, loaded once and timed separately, like the
+cache build). Prints JSON with the ratio and, per arm, where a step's time goes.
 
     nice -n 10 .venv/bin/python benchmarks/train_throughput.py [--data DIR] [--steps 15]
 """
@@ -16,6 +21,7 @@ A step is batch assembly + forward + backward + AdamW. Prints JSON with the rati
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import tempfile
 import time
@@ -29,6 +35,7 @@ from mrest.models.factory import build_policy, suite_stages
 from mrest.models.vlm import build_backbone
 from mrest.train.data import TrainData
 from mrest.train.feature_cache import FeatureCache
+from mrest.train.loop import train_step
 from mrest.train.optim import make_optimizer
 
 
@@ -54,26 +61,44 @@ def synthetic_coarse_like(path: Path, episodes: int) -> Path:
     return write_synthetic_dataset(path, episodes=episodes, seconds=3.0, image_hw=(96, 96))
 
 
-def run_mode(policy, tdata, cache, batches, grouped: bool) -> dict:
-    opt = make_optimizer(policy.trainable_parameters(), 1e-4, 0.01)
-    policy.train()
-    n, mids, slows, t_total = 0, 0, 0, 0.0
-    for i, idx in enumerate(batches):
-        t0 = time.perf_counter()
-        batch = tdata.make_batch(idx, policy.tp_stream, cache, dedupe=grouped)
-        loss, _ = policy(batch)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
+PARTS = ("batch_assembly", "forward", "backward", "clip_and_adamw")
+
+
+class Arm:
+    """One training loop under test: its own copy of the policy and its own AdamW."""
+
+    def __init__(self, policy, tdata, cache, batches, grouped: bool, tcfg):
+        self.policy, self.tdata, self.cache, self.batches = policy, tdata, cache, batches
+        self.grouped, self.tcfg = grouped, tcfg
+        self.params = policy.trainable_parameters()
+        self.opt = make_optimizer(self.params, tcfg.lr, tcfg.weight_decay,
+                                  fused=tcfg.fused_adamw)
+        self.n = self.mids = self.slows = 0
+        self.parts = dict.fromkeys(PARTS, 0.0)
+        policy.train()
+
+    def step(self, i: int) -> None:
+        idx = self.batches[i]
+        marks = [time.perf_counter()]
+        batch = self.tdata.make_batch(idx, self.policy.tp_stream, self.cache,
+                                      dedupe=self.grouped)
+        marks.append(time.perf_counter())
+        train_step(self.policy, self.opt, batch, self.params, self.tcfg.grad_clip, marks)
         if i > 0:  # first step warms up allocators and caches
-            t_total += time.perf_counter() - t0
-            n += len(idx)
-            mids += len(batch.mid.instruction)
-            slows += len(batch.slow.instruction)
-    steps = len(batches) - 1
-    return {"samples_per_s": round(n / t_total, 2), "s_per_step": round(t_total / steps, 4),
-            "steps_timed": steps, "mean_mid_rows": round(mids / steps, 2),
-            "mean_slow_rows": round(slows / steps, 2)}
+            for k, a, b in zip(PARTS, marks[:-1], marks[1:], strict=True):
+                self.parts[k] += b - a
+            self.n += len(idx)
+            self.mids += len(batch.mid.instruction)
+            self.slows += len(batch.slow.instruction)
+
+    def result(self) -> dict:
+        steps = len(self.batches) - 1
+        t_total = sum(self.parts.values())
+        return {"samples_per_s": round(self.n / t_total, 2),
+                "s_per_step": round(t_total / steps, 4), "steps_timed": steps,
+                "mean_mid_rows": round(self.mids / steps, 2),
+                "mean_slow_rows": round(self.slows / steps, 2),
+                "ms_per_step": {k: round(1000 * v / steps, 2) for k, v in self.parts.items()}}
 
 
 def main() -> None:
@@ -104,26 +129,43 @@ def main() -> None:
         tdata = TrainData(ds, policy.stages, episodes=use)
         policy.normalizer.fit(tdata.vector_samples(), action=tdata.action_stream)
         t0 = time.perf_counter()
+        # both cameras: the naive arm reads third-person images, the cached arm does not
+        preloaded = (cfg.train.preload_images_mib > 0 and tdata.preload_images(
+            [policy.wrist_stream, policy.tp_stream], cfg.train.preload_images_mib * 2**20))
+        preload_s = time.perf_counter() - t0
+        t0 = time.perf_counter()
         frames = tdata.third_person_frames(policy.tp_stream)
         cache = FeatureCache.open(Path(tmp) / "cache", ds, policy, frames)
         cache_s = time.perf_counter() - t0
+        # instruction embeddings are memoised on first use (a one-off, like the cache): fill
+        # the memo first so neither arm pays it inside the timed steps
+        policy.text_embedding(sorted({ds.episodes[e].instruction for e in tdata.episodes}))
         bs = cfg.train.batch_size
         grouped = tdata.epoch_batches(0, bs, True, 0, steps=args.steps + 1)
         naive = tdata.epoch_batches(0, bs, False, 0, steps=args.steps + 1)
-        res_cached = run_mode(policy, tdata, cache, grouped, grouped=True)
-        res_naive = run_mode(policy, tdata, None, naive, grouped=False)
+        arms = (Arm(policy, tdata, cache, grouped, True, cfg.train),
+                Arm(copy.deepcopy(policy), tdata, None, naive, False, cfg.train))
+        # steps alternate between the arms so both see the same machine load over time
+        for i in range(args.steps + 1):
+            for arm in arms:
+                arm.step(i)
+        res_cached, res_naive = (arm.result() for arm in arms)
         n_frames = sum(len(f) for f in frames.values())
         epoch_items = tdata.num_items
     ratio = res_cached["samples_per_s"] / res_naive["samples_per_s"]
-    # the one-off cache build, amortised over one epoch of the cached loop
+    # the one-off cache build, amortised over one epoch of the cached loop (the image load,
+    # both cameras, is charged to both arms)
     epoch_s = epoch_items / res_cached["samples_per_s"]
-    amortised = (epoch_items / res_naive["samples_per_s"]) / (epoch_s + cache_s)
+    amortised = ((epoch_items / res_naive["samples_per_s"] + preload_s)
+                 / (epoch_s + cache_s + preload_s))
     print(json.dumps({
         "benchmark": "train_throughput", "preset": "cpu", "batch_size": bs,
         "threads": args.threads, "data": str(args.data or "synthetic MT-Coarse-like"),
         "vlm": vlm_desc, "control_ticks_per_epoch": epoch_items,
         "cache": {"frames": n_frames, "offsets": cache.num_offsets,
                   "build_s": round(cache_s, 2)},
+        "images_in_ram": {"preloaded": bool(preloaded), "load_s": round(preload_s, 2)},
+        "fused_adamw": cfg.train.fused_adamw,
         "cached_grouped": res_cached, "naive": res_naive,
         "ratio": round(ratio, 2), "ratio_first_epoch_incl_cache_build": round(amortised, 2),
         "target_ratio": 10.0,

@@ -110,6 +110,16 @@ class TrainConfig:
     """Linear warm-up from 0, then cosine decay to 0."""
     grad_clip: float = 1.0
     """Max gradient norm."""
+    fused_adamw: bool = True
+    """Torch's fused AdamW kernel (CPU, CUDA) instead of the multi-tensor one: the same
+    update, about 2x faster per step on the cpu preset's ~180 small tensors; float32 rounding
+    differs at the last bit, so runs with True and False are not bit-identical."""
+    preload_images_mib: int = 1024
+    """Hold the image streams a batch reads (wrist camera; also third-person without the
+    feature cache) of the training episodes in RAM, as stored (uint8), when together they fit
+    this many MiB; else they are read through the store's chunk cache. Small at the cpu
+    preset's sizes: a 64 px wrist frame is 12 KiB (MT-Coarse: ~65 frames an episode, so 450
+    episodes ~ 340 MiB), a 96 px third-person frame 27 KiB. 0 = never."""
     steps_per_epoch: int | None = None
     """Steps per epoch; None = one pass over all control ticks."""
     rate_grouped: bool = True

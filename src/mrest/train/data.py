@@ -51,6 +51,25 @@ class TrainData:
         self.keypoints: dict[int, EpisodeKeypoints] = {
             e: episode_keypoints(ds.episodes[e].meta) for e in self.episodes}
         self._times: dict[tuple[int, str], np.ndarray] = {}
+        # image streams held in RAM by preload_images(): (N, H, W, 3) uint8 per (episode, stream)
+        self._images: dict[tuple[int, str], np.ndarray] = {}
+
+    def preload_images(self, streams: Sequence[str], max_bytes: int) -> bool:
+        """Hold ``streams`` of the selected episodes in RAM, as stored, if they fit ``max_bytes``.
+
+        Batches then index them instead of going through the store's chunk cache (an LRU that
+        thrashes once random batches span more chunks than it holds). Returns whether they fit.
+        """
+        sample = {s: int(np.prod(self.ds.streams[s].shape)) * np.dtype(self.ds.streams[s].dtype)
+                  .itemsize for s in streams}
+        need = sum(self.ds.episodes[e].length[s] * sample[s] for e in self.episodes
+                   for s in streams)
+        if need > max_bytes:
+            return False
+        for s in streams:
+            for e in self.episodes:
+                self._images[(e, s)] = np.asarray(self.ds.read(e, s))
+        return True
 
     # ---------------------------------------------------------------- indexing
     def _labelled_groups(self) -> list[np.ndarray]:
@@ -209,8 +228,8 @@ class TrainData:
         for e in np.unique(eps):
             rows = np.flatnonzero(eps == e)
             sub = idx[rows]
-            if (e, stream) in self._vectors:
-                data = self._vectors[(int(e), stream)]
+            data = self._vectors.get((int(e), stream), self._images.get((int(e), stream)))
+            if data is not None:
                 vals = data[np.clip(sub, 0, None)]
                 vals[sub < 0] = 0
                 out[rows] = vals

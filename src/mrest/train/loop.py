@@ -21,7 +21,7 @@ import torch
 from mrest.configs import Config
 from mrest.data.store import Dataset
 from mrest.models.factory import build_policy, build_vlm, suite_stages
-from mrest.models.policy import MResTPolicy
+from mrest.models.policy import MResTPolicy, TrainBatch
 from mrest.train.checkpoint import find_checkpoint, load_resume_state, save_checkpoint
 from mrest.train.data import TrainData
 from mrest.train.feature_cache import FeatureCache
@@ -80,6 +80,47 @@ def open_cache(cfg: Config, out: Path, ds: Dataset, policy: MResTPolicy, tdata: 
     return cache
 
 
+def preload_images(cfg: Config, policy: MResTPolicy, tdata: TrainData,
+                   cache: FeatureCache | None, quiet: bool = True) -> list[str]:
+    """Hold the image streams batches will read in RAM when they fit the configured cap."""
+    streams = [policy.wrist_stream] + ([policy.tp_stream] if cache is None else [])
+    cap = cfg.train.preload_images_mib * 2**20
+    if cap <= 0:
+        return []
+    t0 = time.perf_counter()
+    if not tdata.preload_images(streams, cap):
+        _log(f"images {streams} exceed train.preload_images_mib={cfg.train.preload_images_mib}:"
+             " read through the store's chunk cache", quiet)
+        return []
+    _log(f"images {streams} held in RAM ({time.perf_counter() - t0:.1f}s)", quiet)
+    return streams
+
+
+def train_step(policy: MResTPolicy, opt: torch.optim.Optimizer, batch: TrainBatch,
+               params: list[torch.nn.Parameter], grad_clip: float,
+               marks: list[float] | None = None) -> tuple[dict[str, float], torch.Tensor]:
+    """Forward, backward, gradient clipping and AdamW on one batch -> (loss info, grad norm).
+
+    ``params``: ``policy.trainable_parameters()``, listed once by the caller. ``marks``, if
+    given, gets ``time.perf_counter()`` after the forward, the backward and the update (the
+    throughput benchmark's breakdown times this very function).
+    """
+    loss, info = policy(batch)
+    _mark(marks)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    _mark(marks)
+    gnorm = torch.nn.utils.clip_grad_norm_(params, grad_clip)
+    opt.step()
+    _mark(marks)
+    return info, gnorm
+
+
+def _mark(marks: list[float] | None) -> None:
+    if marks is not None:
+        marks.append(time.perf_counter())
+
+
 def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = True,
           stop_after_epoch: int | None = None, quiet: bool = False,
           progress: bool = True,
@@ -101,11 +142,13 @@ def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = True,
     policy.keypoint_loss_weight = t.keypoint_loss_weight
     policy.to(t.device)
     cache = open_cache(cfg, out, ds, policy, tdata, quiet)
+    preload_images(cfg, policy, tdata, cache, quiet)
 
     steps_per_epoch = t.steps_per_epoch or len(
         tdata.epoch_batches(0, t.batch_size, t.rate_grouped, t.seed))
     total_steps = steps_per_epoch * t.epochs
-    opt = make_optimizer(policy.trainable_parameters(), t.lr, t.weight_decay)
+    params = policy.trainable_parameters()
+    opt = make_optimizer(params, t.lr, t.weight_decay, fused=t.fused_adamw)
     sched = make_scheduler(opt, round(t.warmup_epochs * steps_per_epoch), total_steps)
     ckpt_dir = out / "checkpoint"
     start_epoch, step = 0, 0
@@ -131,12 +174,7 @@ def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = True,
             ep_losses, t0, n_samples = [], time.perf_counter(), 0
             for idx in batches:
                 batch = tdata.make_batch(idx, policy.tp_stream, cache)
-                loss, info = policy(batch)
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                gnorm = torch.nn.utils.clip_grad_norm_(policy.trainable_parameters(),
-                                                       t.grad_clip)
-                opt.step()
+                info, gnorm = train_step(policy, opt, batch, params, t.grad_clip)
                 sched.step()
                 step += 1
                 n_samples += len(idx)

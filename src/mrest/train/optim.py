@@ -7,14 +7,25 @@ import math
 import torch
 
 
-def make_optimizer(params: list[torch.nn.Parameter], lr: float, weight_decay: float
-                   ) -> torch.optim.AdamW:
-    """AdamW; biases, norms and embeddings (1-D or learned tokens) get no weight decay."""
+def make_optimizer(params: list[torch.nn.Parameter], lr: float, weight_decay: float,
+                   fused: bool = True) -> torch.optim.AdamW:
+    """AdamW; biases, norms and embeddings (1-D or learned tokens) get no weight decay.
+
+    ``fused``: torch's single-kernel-per-tensor AdamW, where every parameter's device has
+    it (CPU, CUDA). Same update rule as the multi-tensor ``foreach`` path it replaces; on the
+    cpu preset's ~180 small tensors it runs the step about 2x faster (the per-tensor ops of
+    ``foreach`` dominate there), and its float32 rounding differs at the last-bit level.
+    """
     decay = [p for p in params if p.dim() >= 2]
     no_decay = [p for p in params if p.dim() < 2]
-    return torch.optim.AdamW([{"params": decay, "weight_decay": weight_decay},
-                              {"params": no_decay, "weight_decay": 0.0}], lr=lr,
-                             foreach=True)
+    groups = [{"params": decay, "weight_decay": weight_decay},
+              {"params": no_decay, "weight_decay": 0.0}]
+    kind = {"fused": True} if fused and _fused_supported(params) else {"foreach": True}
+    return torch.optim.AdamW(groups, lr=lr, **kind)
+
+
+def _fused_supported(params: list[torch.nn.Parameter]) -> bool:
+    return all(p.is_floating_point() and p.device.type in ("cpu", "cuda") for p in params)
 
 
 def warmup_cosine(step: int, warmup_steps: int, total_steps: int) -> float:

@@ -1,0 +1,63 @@
+"""The training speed-ups change how a step runs, not what it computes."""
+
+from __future__ import annotations
+
+import torch
+
+from mrest.data.store import Dataset
+from mrest.models.factory import DEFAULT_STAGES
+from mrest.train.data import TrainData
+from mrest.train.optim import make_optimizer
+
+
+def _stage_tensors(si) -> dict[str, torch.Tensor]:
+    return {**{f"s/{k}": v for k, v in si.streams.items()},
+            **{f"m/{k}": v for k, v in si.stream_missing.items()},
+            **{f"u/{k}": v for k, v in si.upstream_missing.items()}}
+
+
+def test_images_in_ram_give_the_same_batches(dataset):
+    ds = Dataset.open(dataset)
+    plain, held = TrainData(ds, DEFAULT_STAGES), TrainData(ds, DEFAULT_STAGES)
+    streams = ["wrist_rgb", "third_person_rgb"]
+    assert not held.preload_images(streams, max_bytes=1000)  # over the cap: nothing held
+    assert not held._images
+    assert held.preload_images(streams, max_bytes=2**30)
+    for grouped in (True, False):
+        for idx in plain.epoch_batches(0, 16, grouped, 0, steps=4):
+            a = plain.make_batch(idx, "third_person_rgb", dedupe=grouped)
+            b = held.make_batch(idx, "third_person_rgb", dedupe=grouped)
+            for sa, sb in ((a.slow, b.slow), (a.mid, b.mid), (a.fast, b.fast)):
+                ta, tb = _stage_tensors(sa), _stage_tensors(sb)
+                assert ta.keys() == tb.keys()
+                assert all(torch.equal(ta[k], tb[k]) for k in ta)
+            assert torch.equal(a.action, b.action)
+            assert torch.equal(a.fast_to_mid, b.fast_to_mid)
+            assert torch.equal(a.mid_to_slow, b.mid_to_slow)
+
+
+def _params() -> list[torch.nn.Parameter]:
+    g = torch.Generator().manual_seed(0)
+    return [torch.nn.Parameter(torch.randn(s, generator=g)) for s in ((8, 5), (5,), (3, 2, 2))]
+
+
+def _run(fused: bool, steps: int = 5) -> tuple[torch.optim.AdamW, list[torch.nn.Parameter]]:
+    ps = _params()
+    opt = make_optimizer(ps, 1e-2, 0.01, fused=fused)
+    g = torch.Generator().manual_seed(1)
+    for _ in range(steps):
+        for p in ps:
+            p.grad = torch.randn(p.shape, generator=g)
+        opt.step()
+    return opt, ps
+
+
+def test_fused_adamw_is_the_same_update():
+    fused_opt, fused = _run(True)
+    ref_opt, ref = _run(False)
+    assert fused_opt.defaults["fused"] and not ref_opt.defaults["fused"]
+    for a, b in zip(fused, ref, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-6)
+    # a resume state written by either kernel loads into the other
+    ps = _params()
+    make_optimizer(ps, 1e-2, 0.01, fused=True).load_state_dict(ref_opt.state_dict())
