@@ -63,6 +63,9 @@ class PolicyConfig:
     the head (not in the paper; mrest.models.keypoint)."""
     goal_token: bool = False
     """A second keypoint token for where the object must go (needs ``target_token``)."""
+    wrist_keypoint: bool = False
+    """Read the named object's (x, y) offset from the hand off the wrist CLS and give it to
+    the head (supervised by ``train.keypoint_loss_weight``; not in the paper)."""
     grounding_prior: bool = True
     """Start the target token's attention from the VLM's zero-shot patch-text grounding,
     where the backbone has one (``mini`` does; CLIP's patches are not text-aligned)."""

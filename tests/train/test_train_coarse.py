@@ -10,12 +10,18 @@ import torch
 from mrest.cli import main
 
 
-@pytest.mark.slow
-def test_train_on_three_coarse_episodes(tmp_path, clip_dir):
+@pytest.fixture(scope="module")
+def coarse_data(tmp_path_factory):
     from mrest.data.collect import CollectConfig, collect
 
-    data = tmp_path / "coarse"
+    data = tmp_path_factory.mktemp("coarse") / "data"
     collect(CollectConfig(suite="coarse", episodes=3, out=str(data)), progress=False)
+    return data
+
+
+@pytest.mark.slow
+def test_train_on_three_coarse_episodes(tmp_path, clip_dir, coarse_data):
+    data = coarse_data
     out = tmp_path / "run"
     rc = main(["train", "--data", str(data), "--preset", "cpu", "--out", str(out), "--quiet",
                "--vlm-path", str(clip_dir), "--set", "vlm.backend=hf-clip",
@@ -36,3 +42,43 @@ def test_train_on_three_coarse_episodes(tmp_path, clip_dir):
 
     p = load_policy(out)
     assert p.normalizer.discrete_gripper == 3
+
+
+@pytest.mark.slow
+def test_keypoint_labels_of_coarse_episodes_match_the_scene(coarse_data):
+    import numpy as np
+
+    from mrest.data.store import Dataset
+    from mrest.envs.suites import default_stages
+    from mrest.train.data import TrainData
+
+    ds = Dataset.open(coarse_data)
+    td = TrainData(ds, default_stages("coarse"))
+    b = td.make_batch(np.concatenate(td.groups).tolist(), "third_person_rgb")
+    for e in td.episodes:
+        meta = ds.episodes[e].meta
+        assert 0 < meta["target_moved_ns"] < ds.episodes[e].duration_ns
+    # every task has a named object; the goal exists except for pick_up
+    assert b.keypoint_valid[:, 0].any() and not b.keypoint_valid[:, 0].all()
+    assert b.wrist_offset_valid.any()
+    # offsets shrink as the expert closes in on the object (the last valid ones are small)
+    off = b.wrist_offset[b.wrist_offset_valid].norm(dim=-1)
+    assert float(off.min()) < 0.02 < float(off.max())
+
+
+@pytest.mark.slow
+def test_training_with_keypoint_losses_saves_a_loadable_policy(tmp_path, coarse_data):
+    from mrest.configs import apply_overrides, preset
+    from mrest.train.loop import train
+
+    cfg = apply_overrides(preset("cpu"), [
+        "vlm.backend=mini", "train.epochs=1", "train.steps_per_epoch=3", "train.batch_size=32",
+        "policy.target_token=true", "policy.goal_token=true", "policy.wrist_keypoint=true",
+        "train.keypoint_loss_weight=1.0", "policy.wrist_widths=8,16", "policy.wrist_blocks=1,1"])
+    res = train(cfg, coarse_data, tmp_path / "run", quiet=True, progress=False)
+    from mrest.train.checkpoint import load_policy
+
+    p = load_policy(res.checkpoint)
+    assert p.n_keypoints == 2 and p.wrist_offset is not None
+    # the fitted keypoint centre lies on the table, not at the origin
+    assert 0.3 < float(p.keypoint_head.centre[0, 0]) < 0.7

@@ -35,6 +35,8 @@ from mrest.policy_api import StageInputs
 from mrest.streams import StageSpec, StreamKind, StreamSpec, validate_stages
 
 WRIST_MEAN, WRIST_STD = 0.5, 0.25
+WRIST_OFFSET_SCALE_M = 0.05
+"""Unit (m) of the wrist offset output: it predicts (object - TCP) / this."""
 
 
 @dataclass
@@ -63,6 +65,10 @@ class TrainBatch:
     """(Bs, K, 2) world (x, y) labels of the keypoint queries per slow row (metres)."""
     keypoint_valid: torch.Tensor | None = None
     """(Bs, K) bool: which labels hold at that slow row's image time."""
+    wrist_offset: torch.Tensor | None = None
+    """(Bm, 2) named object minus TCP, world (x, y) metres, per mid row's wrist image."""
+    wrist_offset_valid: torch.Tensor | None = None
+    """(Bm,) bool: which wrist offset labels hold."""
 
 
 class SlowAdapter(nn.Module):
@@ -146,6 +152,8 @@ class MResTPolicy(nn.Module):
         self.target = (TargetToken(backbone.num_tokens, w, self.n_keypoints)
                        if self.n_keypoints else None)
         self.keypoint_head = KeypointHead(w, self.n_keypoints) if self.n_keypoints else None
+        # the wrist view's estimate of where the named object is relative to the hand
+        self.wrist_offset = nn.Linear(w, 2) if cfg.wrist_keypoint else None
         n_slow = backbone.num_tokens + self.n_keypoints
         self.slow_missing = nn.Parameter(torch.randn(1, n_slow, w) * 0.02)
         self.wrist = WristEncoder(backbone.text_dim, w, cfg.wrist_image_size, cfg.wrist_widths,
@@ -162,7 +170,8 @@ class MResTPolicy(nn.Module):
             {s: nn.Parameter(torch.zeros(d)) for s, d in dims.items()})
         # with keypoints the head also reads their world (x, y) as numbers: moving toward a
         # point is then nearly linear in (keypoint, proprio) instead of buried in a token
-        self.head = ActionHead((self.mid_tokens + 1) * w + 2 * self.n_keypoints,
+        self.head = ActionHead((self.mid_tokens + 1) * w + 2 * self.n_keypoints
+                               + (2 if cfg.wrist_keypoint else 0),
                                self.action_dim, cfg.head_hidden, cfg.head_layers)
         self.normalizer = Normalizer({**dims, action_stream: self.action_dim})
         self._text_cache: dict[str, torch.Tensor] = {}
@@ -309,6 +318,8 @@ class MResTPolicy(nn.Module):
         if self.keypoint_head is not None:
             kp = self.keypoint_head.offsets(mid_out[:, 2:2 + self.n_keypoints])  # (B, K, 2)
             parts.append(kp.flatten(1))
+        if self.wrist_offset is not None:
+            parts.append(self.wrist_offset(mid_out[:, 1]))                      # (B, 2)
         return self.head(torch.cat(parts, dim=1))
 
     def to_action(self, raw: torch.Tensor) -> torch.Tensor:
@@ -362,7 +373,26 @@ class MResTPolicy(nn.Module):
             loss = loss + self.keypoint_loss_weight * kp
             info["loss_keypoint"] = float(kp.detach())
             info["loss"] = float(loss.detach())
+        if (self.keypoint_loss_weight > 0 and self.wrist_offset is not None
+                and batch.wrist_offset is not None and batch.wrist_offset_valid is not None):
+            wo = self._wrist_offset_loss(mid_out, batch)
+            loss = loss + self.keypoint_loss_weight * wo
+            info["loss_wrist_offset"] = float(wo.detach())
+            info["loss"] = float(loss.detach())
         return loss, info
+
+    def _wrist_offset_loss(self, mid_out: torch.Tensor, batch: TrainBatch) -> torch.Tensor:
+        """Masked squared error of the wrist offset, in units of WRIST_OFFSET_SCALE_M."""
+        assert self.wrist_offset is not None and batch.wrist_offset is not None
+        assert batch.wrist_offset_valid is not None
+        valid = batch.wrist_offset_valid.to(self.device)
+        missing = batch.mid.stream_missing.get(self.wrist_stream)
+        if missing is not None:
+            valid = valid & ~_last(missing).to(self.device)
+        pred = self.wrist_offset(mid_out[:, 1])                                 # (Bm, 2)
+        err = (pred - batch.wrist_offset.to(self.device) / WRIST_OFFSET_SCALE_M).pow(2).sum(-1)
+        v = valid.to(err.dtype)
+        return (err * v).sum() / v.sum().clamp(min=1.0)
 
     def _keypoint_mask(self, batch: TrainBatch) -> torch.Tensor:
         """(Bs, K) labels to use: valid and the slow row had its image."""

@@ -25,6 +25,10 @@ if TYPE_CHECKING:
     from mrest.train.feature_cache import FeatureCache
 
 
+WRIST_OFFSET_RANGE_M = 0.15
+"""Wrist offset labels farther than this (m, per axis) are dropped: the object is out of view."""
+
+
 class TrainData:
     """Control ticks of the selected episodes, batched naively or rate-aware."""
 
@@ -164,6 +168,7 @@ class TrainData:
             features = cache.lookup(frames, offset_choice)
             slow_in.stream_missing[tp_stream] = torch.tensor([[f < 0] for _, f in frames])
         kp_xy, kp_valid = self._keypoint_labels(slow_items, tp_stream)
+        off, off_valid = self._wrist_offset_labels([items[i] for i in mid_rows])
         action = torch.from_numpy(np.stack([
             self._vectors[(it["episode"], self.action_stream)][it["action_idx"]]
             for it in items]).astype(np.float32))
@@ -171,7 +176,8 @@ class TrainData:
                           mid_to_slow=torch.as_tensor(slow_of, dtype=torch.long),
                           fast_to_mid=torch.as_tensor(mid_of, dtype=torch.long),
                           action=action, slow_features=features,
-                          keypoints=kp_xy, keypoint_valid=kp_valid)
+                          keypoints=kp_xy, keypoint_valid=kp_valid,
+                          wrist_offset=off, wrist_offset_valid=off_valid)
 
     def keypoint_table(self, tp_stream: str) -> tuple[torch.Tensor, torch.Tensor]:
         """Labels of every slow-stage image of the training episodes: (M, K, 2), (M, K)."""
@@ -198,6 +204,38 @@ class TrainData:
                 t = self._frame_times(it["episode"], tp_stream)[f]
                 valid.append(kp.at(np.array([t]))[0])
         return torch.from_numpy(np.stack(xy)), torch.from_numpy(np.stack(valid))
+
+    def _wrist_offset_labels(self, mid_items: list[dict[str, Any]]
+                             ) -> tuple[torch.Tensor, torch.Tensor]:
+        """(Bm, 2) named object minus TCP, world (x, y) metres, at each mid row's wrist image,
+        and (Bm,) validity: the object had not moved, was near the hand, and the suite says
+        which proprio dims are the TCP (``suite["tcp_xy"]``)."""
+        out = np.zeros((len(mid_items), 2), np.float32)
+        valid = np.zeros(len(mid_items), bool)
+        tcp = self.ds.suite.get("tcp_xy")
+        mid = self.stages[1].name
+        rgb = [s for s in self.stages[1].streams if self.ds.streams[s].kind == StreamKind.RGB]
+        if not tcp or len(rgb) != 1:
+            return torch.from_numpy(out), torch.from_numpy(valid)
+        stream, dims = tcp["stream"], list(tcp["index"])
+        for r, it in enumerate(mid_items):
+            e = it["episode"]
+            f = int(it["stages"][mid]["stream_idx"][rgb[0]][-1])
+            if f < 0:
+                continue
+            t = self._frame_times(e, rgb[0])[f]
+            j = int(np.searchsorted(self._frame_times(e, stream), t, side="right")) - 1
+            kp = self.keypoints[e]
+            if j < 0 or not kp.at(np.array([t]))[0, 0]:
+                continue
+            out[r] = kp.xy[0] - self._vector(e, stream)[j].reshape(-1)[dims]
+            valid[r] = bool(np.abs(out[r]).max() < WRIST_OFFSET_RANGE_M)
+        return torch.from_numpy(out), torch.from_numpy(valid)
+
+    def _vector(self, episode: int, stream: str) -> np.ndarray:
+        if (episode, stream) not in self._vectors:
+            self._vectors[(episode, stream)] = np.asarray(self.ds.read(episode, stream))
+        return self._vectors[(episode, stream)]
 
     def _frame_times(self, episode: int, stream: str) -> np.ndarray:
         key = (episode, stream)

@@ -248,6 +248,10 @@ class CoarseEnv(MultiRateEnv):
     def task_config(self) -> dict[str, Any]:
         return asdict(self.cfg)
 
+    def suite_metadata(self) -> dict[str, Any]:
+        # which proprio dims are the TCP's world (x, y): training relates keypoints to the hand
+        return {**super().suite_metadata(), "tcp_xy": {"stream": "proprio", "index": [0, 1]}}
+
     def episode_meta(self) -> dict[str, Any]:
         if self.episode is None:
             return {}
