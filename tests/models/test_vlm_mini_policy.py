@@ -62,7 +62,7 @@ def test_keypoint_loss_trains_the_target_and_goal_queries():
     from dataclasses import replace
 
     torch.manual_seed(0)
-    cfg = replace(tiny_policy_cfg(), target_token=True, goal_token=True)
+    cfg = replace(tiny_policy_cfg(), target_token=True, goal_token=True, wrist_keypoint=True)
     p = MResTPolicy(cfg, tiny_streams(), tiny_stages(), _tiny_mini(layers=(0, 1)),
                     augment=tiny_augment(), finetune_vlm=False)
     batch = random_train_batch(INSTR)
@@ -70,17 +70,21 @@ def test_keypoint_loss_trains_the_target_and_goal_queries():
                       "action": batch.action.numpy()}, action="action")
     batch.keypoints = torch.tensor([[[0.5, 0.1], [0.45, 0.2]], [[0.6, -0.1], [0.0, 0.0]]])
     batch.keypoint_valid = torch.tensor([[True, True], [False, False]])
+    batch.wrist_offset = torch.tensor([[0.02, -0.01], [0.0, 0.0], [0.5, 0.5]])
+    batch.wrist_offset_valid = torch.tensor([True, False, False])
     p.keypoint_loss_weight = 1.0
     p.train()
     loss, info = p(batch)
     assert "loss_keypoint" in info and info["loss"] > info["loss_keypoint"] > 0
+    assert info["loss_wrist_offset"] > 0
     loss.backward()
     assert p.target.score.weight.grad.abs().sum() > 0
+    assert p.wrist_offset.weight.grad.abs().sum() > 0
     assert all(lin.weight.grad.abs().sum() > 0 for lin in p.keypoint_head.proj)
     p.zero_grad()
     p.keypoint_loss_weight = 0.0
     _, info = p(batch)
-    assert "loss_keypoint" not in info
+    assert "loss_keypoint" not in info and "loss_wrist_offset" not in info
     assert p.mid_forward(batch.mid, p.slow_forward(batch.slow)[batch.mid_to_slow],
                          None).shape[1] == 4                         # 2 CLS + target + goal
 
