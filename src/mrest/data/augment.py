@@ -75,14 +75,13 @@ def resize_pad(images: torch.Tensor, geom: CropGeometry) -> torch.Tensor:
 
 
 def crop(canvas: torch.Tensor, offsets: torch.Tensor, size: int) -> torch.Tensor:
-    """canvas (B, 3, H', W'); offsets (B, 2) long (dy, dx) -> (B, 3, size, size)."""
-    bsz = canvas.shape[0]
-    ar = torch.arange(size, device=canvas.device)
-    rows = (offsets[:, 0:1] + ar)[:, None, :, None]           # (B, 1, S, 1)
-    cols = (offsets[:, 1:2] + ar)[:, None, None, :]           # (B, 1, 1, S)
-    b = torch.arange(bsz, device=canvas.device)[:, None, None, None]
-    c = torch.arange(canvas.shape[1], device=canvas.device)[None, :, None, None]
-    return canvas[b, c, rows, cols]
+    """canvas (B, 3, H', W'); offsets (B, 2) long (dy, dx) -> (B, 3, size, size) contiguous."""
+    if canvas.shape[0] == 0:
+        return canvas.new_zeros((0, canvas.shape[1], size, size))
+    # one slice per image, copied once by the stack (advanced indexing over (B, C, S, S)
+    # index grids cost ~10x more on CPU)
+    return torch.stack([canvas[i, :, dy:dy + size, dx:dx + size]
+                        for i, (dy, dx) in enumerate(offsets.tolist())])
 
 
 def view(images: torch.Tensor, geom: CropGeometry, offsets: torch.Tensor | None = None
@@ -107,29 +106,46 @@ def _gray(x: torch.Tensor) -> torch.Tensor:
     return (0.299 * x[:, 0:1] + 0.587 * x[:, 1:2] + 0.114 * x[:, 2:3])
 
 
-def _rgb_to_hsv(x: torch.Tensor) -> torch.Tensor:
+def _hsv_planes(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(B, 3, H, W) RGB in [0, 1] -> hue, saturation, value, each (B, H, W) in [0, 1]."""
     r, g, b = x.unbind(1)
-    maxc, _ = x.max(1)
-    minc, _ = x.min(1)
+    maxc = x.amax(1)  # amax/amin: the values of max/min without their ~30x slower indices
+    minc = x.amin(1)
     delta = maxc - minc
-    s = torch.where(maxc > 0, delta / maxc.clamp_min(1e-8), torch.zeros_like(maxc))
+    # x >= 0, so maxc == 0 only where delta == 0, and the quotient is 0 there already
+    s = delta / maxc.clamp_min(1e-8)
     dc = delta.clamp_min(1e-8)
     rc, gc, bc = (maxc - r) / dc, (maxc - g) / dc, (maxc - b) / dc
     h = torch.where(maxc == r, bc - gc, torch.where(maxc == g, 2.0 + rc - bc, 4.0 + gc - rc))
-    h = torch.where(delta > 0, (h / 6.0) % 1.0, torch.zeros_like(h))
-    return torch.stack([h, s, maxc], dim=1)
+    # where delta == 0, rc = gc = bc = 0 and maxc == r, so h is 0 without a mask
+    return (h / 6.0) % 1.0, s, maxc
+
+
+# RGB of each hue sector as picks from the planes (v, p, q, t) of _rgb_from_hsv; sector 6
+# (hue exactly 1.0, which a float remainder can round to) is sector 0 again
+_SECTOR_PICKS = torch.tensor([[0, 3, 1], [2, 0, 1], [1, 0, 3], [1, 2, 0], [3, 1, 0], [0, 1, 2],
+                              [0, 3, 1]])
+
+
+def _rgb_from_hsv(h: torch.Tensor, s: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """Hue, saturation, value (B, H, W), each in [0, 1] -> (B, 3, H, W) RGB."""
+    i = torch.floor(h * 6.0)
+    f = h * 6.0 - i
+    i = i.long()
+    p, q, t = v * (1 - s), v * (1 - s * f), v * (1 - s * (1 - f))
+    planes = torch.stack([v, p, q, t], 1)                            # (B, 4, H, W)
+    pick = _SECTOR_PICKS.to(i.device)[i].permute(0, 3, 1, 2)         # (B, 3, H, W)
+    return planes.gather(1, pick)
+
+
+def _rgb_to_hsv(x: torch.Tensor) -> torch.Tensor:
+    """(B, 3, H, W) RGB in [0, 1] -> (B, 3, H, W) HSV."""
+    return torch.stack(_hsv_planes(x), dim=1)
 
 
 def _hsv_to_rgb(x: torch.Tensor) -> torch.Tensor:
-    h, s, v = x.unbind(1)
-    i = torch.floor(h * 6.0)
-    f = h * 6.0 - i
-    i = i.long() % 6
-    p, q, t = v * (1 - s), v * (1 - s * f), v * (1 - s * (1 - f))
-    table = torch.stack([torch.stack(c, 1) for c in
-                         ((v, t, p), (q, v, p), (p, v, t), (p, q, v), (t, p, v), (v, p, q))], 0)
-    idx = i[None, :, None].expand(1, -1, 3, *i.shape[1:])
-    return table.gather(0, idx)[0]
+    """(B, 3, H, W) HSV in [0, 1] -> (B, 3, H, W) RGB."""
+    return _rgb_from_hsv(*x.unbind(1))
 
 
 def _uniform(lo: float, hi: float, n: int, g: torch.Generator | None) -> torch.Tensor:
@@ -167,14 +183,18 @@ def pixel_augment(x: torch.Tensor, params: JitterParams,
     hf = (hue_s * (2 * torch.rand(n, generator=g) - 1)).view(n, 1, 1).to(x.device)
     gray_on = (torch.rand(n, generator=g) < params.grayscale_p).view(n, 1, 1, 1).to(x.device)
 
-    y = (x * bf).clamp(0, 1)
+    # in-place steps on fresh tensors and per-image selection instead of whole-batch blends:
+    # the same values, with fewer passes over the batch (these ops are memory-bound)
+    y = (x * bf).clamp_(0, 1)
     m = _gray(y).mean(dim=(2, 3), keepdim=True)
-    y = ((y - m) * cf + m).clamp(0, 1)
+    y = (y - m).mul_(cf).add_(m).clamp_(0, 1)
     gy = _gray(y)
-    y = ((y - gy) * sf + gy).clamp(0, 1)
+    y = (y - gy).mul_(sf).add_(gy).clamp_(0, 1)
     if params.hue[1] > 0:
-        hsv = _rgb_to_hsv(y)
-        hsv = torch.stack([(hsv[:, 0] + hf) % 1.0, hsv[:, 1], hsv[:, 2]], 1)
-        y = _hsv_to_rgb(hsv).clamp(0, 1)
-    y = on * y + (1 - on) * x
-    return torch.where(gray_on, _gray(y).expand_as(y), y)
+        h, s, v = _hsv_planes(y)
+        y = _rgb_from_hsv((h + hf) % 1.0, s, v).clamp_(0, 1)
+    off = (on.view(n) == 0).nonzero().view(-1)
+    y[off] = x[off]                          # images drawn not to be jittered
+    gray = gray_on.view(n).nonzero().view(-1)
+    y[gray] = _gray(y[gray]).expand(-1, 3, -1, -1)
+    return y
