@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 
 from mrest.data.store import Dataset
 from mrest.models.factory import DEFAULT_STAGES
 from mrest.train.data import TrainData
 from mrest.train.optim import make_optimizer
+from mrest.train.ram_streams import RamStream
 
 
 def _stage_tensors(si) -> dict[str, torch.Tensor]:
@@ -21,7 +23,7 @@ def test_images_in_ram_give_the_same_batches(dataset):
     plain, held = TrainData(ds, DEFAULT_STAGES), TrainData(ds, DEFAULT_STAGES)
     streams = ["wrist_rgb", "third_person_rgb"]
     assert not held.preload_images(streams, max_bytes=1000)  # over the cap: nothing held
-    assert not held._images
+    assert not held._ram
     assert held.preload_images(streams, max_bytes=2**30)
     for grouped in (True, False):
         for idx in plain.epoch_batches(0, 16, grouped, 0, steps=4):
@@ -61,3 +63,19 @@ def test_fused_adamw_is_the_same_update():
     # a resume state written by either kernel loads into the other
     ps = _params()
     make_optimizer(ps, 1e-2, 0.01, fused=True).load_state_dict(ref_opt.state_dict())
+
+
+def test_ram_stream_take_matches_per_episode_reads():
+    rng = np.random.default_rng(0)
+    parts = [rng.normal(size=(n, 2, 3)).astype(np.float32) for n in (5, 1, 7)]
+    eps = [4, 0, 9]
+    ram = RamStream(eps, parts)
+    assert np.array_equal(ram.episode(9), parts[2])
+    which = np.array([2, 0, 1, 2, 0])
+    idx = np.array([[-1, 6], [0, 4], [-1, 0], [3, -1], [-1, -1]])
+    got = ram.take(np.array(eps)[which], idx)
+    for b, (k, row) in enumerate(zip(which, idx, strict=True)):
+        for w, i in enumerate(row):
+            want = np.zeros((2, 3), np.float32) if i < 0 else parts[k][i]
+            assert np.array_equal(got[b, w], want)
+    assert not ram.take(np.array([4]), np.array([[-1]])).any()

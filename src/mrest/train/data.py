@@ -20,6 +20,7 @@ from mrest.models.policy import TrainBatch
 from mrest.policy_api import StageInputs
 from mrest.streams import StageSpec, StreamKind
 from mrest.train.keypoint_labels import EpisodeKeypoints, episode_keypoints
+from mrest.train.ram_streams import RamStream
 
 if TYPE_CHECKING:
     from mrest.train.feature_cache import FeatureCache
@@ -55,14 +56,16 @@ class TrainData:
         self.keypoints: dict[int, EpisodeKeypoints] = {
             e: episode_keypoints(ds.episodes[e].meta) for e in self.episodes}
         self._times: dict[tuple[int, str], np.ndarray] = {}
-        # image streams held in RAM by preload_images(): (N, H, W, 3) uint8 per (episode, stream)
-        self._images: dict[tuple[int, str], np.ndarray] = {}
+        # streams held in RAM as one array each (vector streams, and images after
+        # preload_images), read for a whole batch in one indexing step
+        self._ram: dict[str, RamStream] = {}
 
     def preload_images(self, streams: Sequence[str], max_bytes: int) -> bool:
         """Hold ``streams`` of the selected episodes in RAM, as stored, if they fit ``max_bytes``.
 
         Batches then index them instead of going through the store's chunk cache (an LRU that
         thrashes once random batches span more chunks than it holds). Returns whether they fit.
+        (Loading concatenates the episodes: twice that memory for a moment.)
         """
         sample = {s: int(np.prod(self.ds.streams[s].shape)) * np.dtype(self.ds.streams[s].dtype)
                   .itemsize for s in streams}
@@ -71,8 +74,8 @@ class TrainData:
         if need > max_bytes:
             return False
         for s in streams:
-            for e in self.episodes:
-                self._images[(e, s)] = np.asarray(self.ds.read(e, s))
+            self._ram[s] = RamStream(self.episodes,
+                                     [np.asarray(self.ds.read(e, s)) for e in self.episodes])
         return True
 
     # ---------------------------------------------------------------- indexing
@@ -261,19 +264,29 @@ class TrainData:
     def _read(self, items: list[dict[str, Any]], stream: str, idx: np.ndarray) -> np.ndarray:
         """(B, W) sample indices (-1 = missing -> zeros) -> (B, W, *shape)."""
         spec = self.ds.streams[stream]
-        out = np.zeros((*idx.shape, *spec.shape), dtype=spec.dtype)
         eps = np.array([it["episode"] for it in items])
+        ram = self._ram_stream(stream)
+        if ram is not None:
+            return ram.take(eps, idx)
+        out = np.zeros((*idx.shape, *spec.shape), dtype=spec.dtype)
         for e in np.unique(eps):
             rows = np.flatnonzero(eps == e)
             sub = idx[rows]
-            data = self._vectors.get((int(e), stream), self._images.get((int(e), stream)))
-            if data is not None:
+            if (e, stream) in self._vectors:
+                data = self._vectors[(int(e), stream)]
                 vals = data[np.clip(sub, 0, None)]
                 vals[sub < 0] = 0
                 out[rows] = vals
             else:
                 out[rows] = self.ds.read(int(e), stream, sub)
         return out
+
+    def _ram_stream(self, stream: str) -> RamStream | None:
+        """Every selected episode's samples of ``stream`` as one array, if held in RAM."""
+        if stream not in self._ram and stream in self.vector_streams:
+            self._ram[stream] = RamStream(self.episodes,
+                                          [self._vectors[(e, stream)] for e in self.episodes])
+        return self._ram.get(stream)
 
 
 def _dedupe(items: list[dict[str, Any]], stage: str) -> tuple[list[int], list[int]]:

@@ -63,6 +63,7 @@ class FeatureCache:
         self._features = features
         any_feat = next(iter(features.values()))
         self.feature_shape = tuple(any_feat.shape[2:])  # (L, N, D)
+        self._dtype = any_feat.dtype
         self.built: list[int] = []
         """Episodes whose features were (re)computed when the cache was opened."""
 
@@ -106,15 +107,23 @@ class FeatureCache:
 
     def lookup(self, frames: Sequence[tuple[int, int]], offsets: torch.Tensor) -> torch.Tensor:
         """[(episode, frame index or -1)] and (B,) offset choices -> (B, L, N, D) float32."""
-        out = torch.zeros((len(frames), *self.feature_shape))
-        for i, (ep, f) in enumerate(frames):
-            if f < 0:
-                continue  # missing frame: the policy swaps in its learned embedding
-            j = int(np.searchsorted(self._frames[ep], f))
-            if j >= len(self._frames[ep]) or self._frames[ep][j] != f:
+        if not frames:
+            return torch.zeros((0, *self.feature_shape))
+        zero = None
+        rows = []
+        for (ep, f), off in zip(frames, offsets.tolist()[:len(frames)], strict=True):
+            if f < 0:  # missing frame: the policy swaps in its learned embedding
+                if zero is None:
+                    zero = torch.zeros(self.feature_shape, dtype=self._dtype)
+                rows.append(zero)
+                continue
+            have = self._frames[ep]
+            j = int(np.searchsorted(have, f))
+            if j >= len(have) or have[j] != f:
                 raise KeyError(f"feature cache has no frame {f} of episode {ep}")
-            out[i] = self._features[ep][j, int(offsets[i])].float()
-        return out
+            rows.append(self._features[ep][j, off])
+        # one stacked copy and one conversion for the batch (per-row conversions cost more)
+        return torch.stack(rows).float()
 
 
 @torch.no_grad()
