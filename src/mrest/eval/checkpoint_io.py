@@ -46,6 +46,13 @@ def document_suite(doc: dict[str, Any]) -> str | None:
     return None if suite is None else str(suite)
 
 
+def document_task_config(doc: dict[str, Any] | None) -> dict[str, Any]:
+    """The suite ``task_config`` a checkpoint document recorded from its training data."""
+    suite = (doc or {}).get("suite")
+    task = suite.get("task_config") if isinstance(suite, dict) else None
+    return dict(task) if isinstance(task, dict) else {}
+
+
 def checkpoint_identity(path: Path) -> PolicyIdentity:
     from mrest.train.checkpoint import POLICY_WEIGHTS
 

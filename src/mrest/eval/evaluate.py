@@ -29,7 +29,13 @@ from mrest.eval.policy_source import (
 )
 from mrest.eval.rollout import EpisodeResult
 from mrest.eval.seeds import EpisodeJob, plan_episodes
-from mrest.eval.suite_io import check_streams, make_env, suite_info, suite_tasks
+from mrest.eval.suite_io import (
+    check_streams,
+    make_env,
+    recorded_appearance,
+    suite_info,
+    suite_tasks,
+)
 from mrest.eval.workers import WorkerSpec, close_worker, init_worker, run_job, torch_threads
 from mrest.policy_api import StagedPolicy
 
@@ -118,6 +124,8 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
         raise UserError(f"--workers must be >= 1, got {workers}")
     task_list = _select_tasks(suite_tasks(suite, split), tasks, suite)
     policy, ident = _prepare_policy(checkpoint, suite, workers)
+    env_kwargs = {**recorded_appearance(suite, _trained_task_config(checkpoint, policy)),
+                  **dict(env_kwargs or {})}
     _check_compatible(ident, suite, task_list[0], split, env_kwargs, latency)
     jobs = plan_episodes(task_list, episodes_per_task, seed)
     out = Path(out_dir) if out_dir is not None else None
@@ -165,6 +173,16 @@ def _prepare_policy(source: PolicySource, suite: str, workers: int
         return (None if workers > 1 else load_policy(source)), ident
     policy = load_policy(source)
     return policy, identify(source, policy)
+
+
+def _trained_task_config(source: PolicySource, policy: StagedPolicy | None
+                         ) -> dict[str, Any]:
+    """The suite config recorded with the policy's training data ({} when none is known)."""
+    from mrest.eval.checkpoint_io import document_task_config, read_checkpoint
+
+    if isinstance(source, str | Path):
+        return document_task_config(read_checkpoint(Path(source))[1])
+    return document_task_config(getattr(policy, "checkpoint_document", None))
 
 
 def _select_tasks(all_tasks: list[str], tasks: Sequence[str] | None, suite: str) -> list[str]:

@@ -151,6 +151,7 @@ class CoarseEnv(MultiRateEnv):
     suite_name = "coarse"
     suite_version = "0.1"
     default_env_id = "mrest/Coarse-v0"
+    appearance_keys = ("robot_visual", "low_poly")
 
     def __init__(self, preset: str = "cpu", split: str | None = None,
                  tasks: tuple[str, ...] | None = None, task: str | None = None,
