@@ -64,3 +64,16 @@ def test_parallel_workers_match_one_worker(tmp_path):
     assert serial.per_task == parallel.per_task
     assert serial.success_mean == parallel.success_mean
     assert json.loads((tmp_path / "eval.json").read_text())["timing"]["workers"] == 2
+
+
+def test_evaluation_draws_the_scene_as_the_training_data_recorded():
+    from mrest.eval.checkpoint_io import document_task_config
+    from mrest.eval.suite_io import recorded_appearance
+
+    doc = {"suite": {"name": "coarse", "task_config": {
+        "robot_visual": "hull", "low_poly": False, "split": "train", "episode_s": 8.0}}}
+    # only what changes the pixels comes back; the task itself is evaluation's to choose
+    assert recorded_appearance("coarse", document_task_config(doc)) == {
+        "robot_visual": "hull", "low_poly": False}
+    assert recorded_appearance("coarse", document_task_config({})) == {}
+    assert document_task_config({"suite": "coarse"}) == {}
