@@ -30,7 +30,7 @@ from mrest.data.store import Dataset
 from mrest.models.factory import build_policy, suite_stages
 from mrest.train.data import TrainData
 from mrest.train.feature_cache import FeatureCache
-from mrest.train.loop import train_step
+from mrest.train.loop import fit_to_data, train_step
 from mrest.train.optim import make_optimizer
 from train_throughput import vlm_for_cpu_preset
 
@@ -78,7 +78,7 @@ def main() -> None:
         policy = build_policy(cfg, ds.streams, suite_stages(ds.suite, ds.streams), backbone=vlm)
         use = ds.episodes_in_split("train")[:args.episodes] if args.episodes else None
         tdata = TrainData(ds, policy.stages, episodes=use)
-        policy.normalizer.fit(tdata.vector_samples(), action=tdata.action_stream)
+        fit_to_data(cfg, policy, tdata)  # normaliser, keypoint centre, loss weights
         if cfg.train.preload_images_mib > 0:
             tdata.preload_images([policy.wrist_stream, policy.tp_stream],
                                  cfg.train.preload_images_mib * 2**20)
@@ -111,7 +111,10 @@ def main() -> None:
                                    marks[:-1], marks[1:], strict=True):
                     acc[k] += z - a
     out = {"benchmark": "train_step_breakdown", "preset": "cpu", "vlm": vlm_desc,
-           "threads": args.threads, "steps_timed": args.steps, "ms_per_step": {}}
+           "threads": args.threads, "steps_timed": args.steps,
+           "policy": {k: getattr(cfg.policy, k) for k in ("target_token", "goal_token",
+                                                          "wrist_keypoint", "grounding_prior")},
+           "keypoint_loss_weight": cfg.train.keypoint_loss_weight, "ms_per_step": {}}
     for name, (*_, acc, _p, _o, _b) in arms.items():
         ms = {k: round(1000 * v / args.steps, 2) for k, v in sorted(acc.items())}
         ms["backward.rest"] = round(ms["backward"] - ms.get("backward.fusion", 0.0)

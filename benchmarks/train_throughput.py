@@ -35,7 +35,7 @@ from mrest.models.factory import build_policy, suite_stages
 from mrest.models.vlm import build_backbone
 from mrest.train.data import TrainData
 from mrest.train.feature_cache import FeatureCache
-from mrest.train.loop import train_step
+from mrest.train.loop import fit_to_data, train_step
 from mrest.train.optim import make_optimizer
 
 
@@ -127,7 +127,7 @@ def main() -> None:
         if args.data and args.episodes:
             use = ds.episodes_in_split("train")[:args.episodes]
         tdata = TrainData(ds, policy.stages, episodes=use)
-        policy.normalizer.fit(tdata.vector_samples(), action=tdata.action_stream)
+        fit_to_data(cfg, policy, tdata)  # normaliser, keypoint centre, loss weights
         t0 = time.perf_counter()
         # both cameras: the naive arm reads third-person images, the cached arm does not
         preloaded = (cfg.train.preload_images_mib > 0 and tdata.preload_images(
@@ -166,6 +166,9 @@ def main() -> None:
                   "build_s": round(cache_s, 2)},
         "images_in_ram": {"preloaded": bool(preloaded), "load_s": round(preload_s, 2)},
         "fused_adamw": cfg.train.fused_adamw,
+        "policy": {k: getattr(cfg.policy, k) for k in ("target_token", "goal_token",
+                                                       "wrist_keypoint", "grounding_prior")},
+        "keypoint_loss_weight": cfg.train.keypoint_loss_weight,
         "cached_grouped": res_cached, "naive": res_naive,
         "ratio": round(ratio, 2), "ratio_first_epoch_incl_cache_build": round(amortised, 2),
         "target_ratio": 10.0,

@@ -58,12 +58,20 @@ def setup(cfg: Config, data: str | Path, quiet: bool = True
     _log(f"VLM backend {vlm_build['backend']!r} ({n_vlm:,} params, {mode})", quiet)
     policy = build_policy(cfg, ds.streams, stages, backbone=backbone)
     tdata = TrainData(ds, policy.stages, split="train")
+    fit_to_data(cfg, policy, tdata)
+    return ds, policy, vlm_build, tdata
+
+
+def fit_to_data(cfg: Config, policy: MResTPolicy, tdata: TrainData) -> None:
+    """What a fresh policy takes from the data and config before training: the normaliser,
+    the keypoint head's centre, the loss weights (the throughput benchmark calls this too)."""
     policy.normalizer.fit(tdata.vector_samples(), action=tdata.action_stream)
     if policy.keypoint_head is not None:
         xy, valid = tdata.keypoint_table(policy.tp_stream)
         k = policy.n_keypoints
         policy.keypoint_head.fit_centre(xy[:, :k], valid[:, :k])
-    return ds, policy, vlm_build, tdata
+    policy.gripper_loss_weight = cfg.train.gripper_loss_weight
+    policy.keypoint_loss_weight = cfg.train.keypoint_loss_weight
 
 
 def open_cache(cfg: Config, out: Path, ds: Dataset, policy: MResTPolicy, tdata: TrainData,
@@ -138,8 +146,6 @@ def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = True,
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     ds, policy, vlm_build, tdata = setup(cfg, data, quiet)
-    policy.gripper_loss_weight = t.gripper_loss_weight
-    policy.keypoint_loss_weight = t.keypoint_loss_weight
     policy.to(t.device)
     cache = open_cache(cfg, out, ds, policy, tdata, quiet)
     preload_images(cfg, policy, tdata, cache, quiet)
