@@ -115,8 +115,9 @@ class TrainConfig:
     """Max gradient norm."""
     fused_adamw: bool = True
     """Torch's fused AdamW kernel (CPU, CUDA) instead of the multi-tensor one: the same
-    update, about 2x faster per step on the cpu preset's ~180 small tensors; float32 rounding
-    differs at the last bit, so runs with True and False are not bit-identical."""
+    update, with the optimiser step about 2x faster on the cpu preset's ~180 small tensors;
+    float32 rounding differs at the last bit, so runs with True and False are not
+    bit-identical."""
     preload_images_mib: int = 1024
     """Hold the image streams a batch reads (wrist camera; also third-person without the
     feature cache) of the training episodes in RAM, as stored (uint8), when together they fit
