@@ -25,9 +25,9 @@ class QuickstartConfig:
 
     out: str = "mrest-quickstart"
     """Directory for every artifact (dataset, run, evaluation, report)."""
-    episodes: int = 450
-    """Expert demonstrations to collect (successful ones; failures are skipped): 450 scenes
-    measured 2x better at finding the named object than 150 for the same training steps."""
+    episodes: int = 750
+    """Expert demonstrations to collect (successful ones; failures are skipped): more scenes
+    for the same training steps found the named object better (150 -> 450 halved the error)."""
     action_noise: float = 0.2
     """DART noise injection while collecting (fraction of the action bound; 0 = off)."""
     workers: int = 2
@@ -36,7 +36,7 @@ class QuickstartConfig:
     """Seed of collection, training and evaluation."""
     preset: str = "cpu"
     """Training preset."""
-    epochs: int | None = 5
+    epochs: int | None = 3
     """Override of the preset's epochs (None = preset): ~6000 steps of 64 fit the budget."""
     target_token: bool = True
     """Keypoint tokens for the named object and its goal, trained with the auxiliary keypoint
