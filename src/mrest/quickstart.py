@@ -25,7 +25,7 @@ class QuickstartConfig:
 
     out: str = "mrest-quickstart"
     """Directory for every artifact (dataset, run, evaluation, report)."""
-    episodes: int = 750
+    episodes: int = 600
     """Expert demonstrations to collect (successful ones; failures are skipped): more scenes
     for the same training steps found the named object better (150 -> 450 halved the error)."""
     action_noise: float = 0.2
