@@ -23,6 +23,10 @@ def add_runtime_arguments(p: argparse.ArgumentParser) -> None:
     add_precision_arguments(p, default="bf16")
 
 
+DEFAULT_RT_PRIORITY = 10
+"""SCHED_FIFO priority the CLI asks for the fast loop unless told otherwise."""
+
+
 def add_precision_arguments(p: argparse.ArgumentParser, default: str) -> None:
     """``--precision``, ``--channels-last``, ``--gil-switch-interval-ms`` and
     ``--rt-priority`` (shared by ``mrest bench runtime`` and ``mrest run``)."""
@@ -33,9 +37,13 @@ def add_precision_arguments(p: argparse.ArgumentParser, default: str) -> None:
                    help="channels_last conv weights in the slow and mid stages (default on)")
     p.add_argument("--gil-switch-interval-ms", type=float, default=0.5,
                    help="sys.setswitchinterval while running, ms (default 0.5; Python's is 5)")
-    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+    # on by default, as robot control frameworks do: the fast loop sleeps most of each period
+    # (a few % of a core), and only real-time scheduling wakes it on time beside two busy models
+    p.add_argument("--rt-priority", type=int, default=DEFAULT_RT_PRIORITY, metavar="N",
                    help="SCHED_FIFO priority 1-99 for the fast (action) loop thread, 0 = normal "
-                        "scheduling (default 0; needs CAP_SYS_NICE, else ignored and recorded)")
+                        f"scheduling (default {DEFAULT_RT_PRIORITY}; needs CAP_SYS_NICE or an "
+                        "rtprio limit, else the run goes on at normal priority and the metrics "
+                        "say so)")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
