@@ -91,7 +91,10 @@ def test_ctrl_c_stops_cleanly_and_still_writes_outputs(runtime_checkpoint, tmp_p
         [sys.executable, "-m", "mrest.cli", "run", "--checkpoint", str(ckpt), "--robot",
          "replay", "--data", str(data), "--duration", "60", "--out", str(out), "--vlm-path",
          str(clip), "--stale-periods", "50", "--max-misses", "1000"],
-        stderr=subprocess.PIPE, text=True)
+        stderr=subprocess.PIPE, text=True,
+        # a shell without job control starts background jobs (CI runners, `cmd &`) with SIGINT
+        # ignored, and Python keeps an ignored SIGINT ignored: give the child a terminal's default
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 120
     line = ""
     while "t=" not in line and time.monotonic() < deadline:  # wait for the live status line
