@@ -44,6 +44,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="watchdog: this many missed deadlines in a row trip (default 5)")
     # fp32 by default: the same arithmetic as training and simulated evaluation; bf16 is the
     # opt-in speed-up for CPUs with AMX / AVX512-bf16 (or to hold 5/20 Hz on a small CPU)
+    p.add_argument("--background-nice", type=int, default=0, metavar="N",
+                   help="niceness added to every stage thread but the fast one, so the fast "
+                        "loop and the simulated robot get the CPU first (default 0)")
     add_precision_arguments(p, default="fp32")
     p.set_defaults(func=run)
 
@@ -132,7 +135,8 @@ def run(args: argparse.Namespace) -> int:
                          precision=PrecisionConfig(args.precision,
                                                    channels_last=args.channels_last),
                          gil_switch_interval_s=args.gil_switch_interval_ms / 1e3,
-                         action_rt_priority=args.rt_priority)
+                         action_rt_priority=args.rt_priority,
+                         background_nice=args.background_nice)
     ex = Executor(policy, robot, cfg, instruction=instruction)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
