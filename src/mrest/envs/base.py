@@ -115,10 +115,10 @@ class MultiRateEnv(gym.Env):
     suite_name: str = "base"
     suite_version: str = "0"
     default_env_id: str | None = None
+    """Gymnasium id reported in the metadata when the env was built without ``gym.make``."""
     appearance_keys: tuple[str, ...] = ()
     """``task_config`` fields that change what the cameras see but not the task (e.g. how the
     robot is drawn); evaluation rebuilds them from the config the training data recorded."""
-    """Gymnasium id reported in the metadata when the env was built without ``gym.make``."""
 
     def __init__(self, sensor_specs: dict[str, StreamSpec], action_spec: StreamSpec,
                  action_space: gym.spaces.Box, control_hz: float, physics_hz: float,

@@ -99,5 +99,10 @@ class KeypointHead(nn.Module):
              ) -> torch.Tensor:
         """Squared error in units of ``scale_m``, averaged over the valid (B, K) entries."""
         err = ((self(tokens) - labels.to(tokens.dtype)) / self.scale_m).pow(2).sum(-1)  # (B, K)
-        v = valid.to(tokens.device, err.dtype)
-        return (err * v).sum() / v.sum().clamp(min=1.0)
+        return masked_mean(err, valid)
+
+
+def masked_mean(err: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """Mean of ``err`` over the entries where ``valid`` (same shape) holds; 0 when none do."""
+    v = valid.to(err.device, err.dtype)
+    return (err * v).sum() / v.sum().clamp(min=1.0)

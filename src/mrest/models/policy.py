@@ -27,7 +27,7 @@ from mrest.data import augment as aug
 from mrest.models.film import FiLM
 from mrest.models.fusion import CameraFusion
 from mrest.models.head import ActionHead, VectorEmbed
-from mrest.models.keypoint import KeypointHead, TargetToken
+from mrest.models.keypoint import KeypointHead, TargetToken, masked_mean
 from mrest.models.normalize import Normalizer
 from mrest.models.vlm.base import VLMBackbone
 from mrest.models.wrist import WristEncoder
@@ -372,13 +372,12 @@ class MResTPolicy(nn.Module):
                                          self._keypoint_mask(batch))
             loss = loss + self.keypoint_loss_weight * kp
             info["loss_keypoint"] = float(kp.detach())
-            info["loss"] = float(loss.detach())
         if (self.keypoint_loss_weight > 0 and self.wrist_offset is not None
                 and batch.wrist_offset is not None and batch.wrist_offset_valid is not None):
             wo = self._wrist_offset_loss(mid_out, batch)
             loss = loss + self.keypoint_loss_weight * wo
             info["loss_wrist_offset"] = float(wo.detach())
-            info["loss"] = float(loss.detach())
+        info["loss"] = float(loss.detach())
         return loss, info
 
     def _wrist_offset_loss(self, mid_out: torch.Tensor, batch: TrainBatch) -> torch.Tensor:
@@ -391,8 +390,7 @@ class MResTPolicy(nn.Module):
             valid = valid & ~_last(missing).to(self.device)
         pred = self.wrist_offset(mid_out[:, 1])                                 # (Bm, 2)
         err = (pred - batch.wrist_offset.to(self.device) / WRIST_OFFSET_SCALE_M).pow(2).sum(-1)
-        v = valid.to(err.dtype)
-        return (err * v).sum() / v.sum().clamp(min=1.0)
+        return masked_mean(err, valid)
 
     def _keypoint_mask(self, batch: TrainBatch) -> torch.Tensor:
         """(Bs, K) labels to use: valid and the slow row had its image."""

@@ -33,8 +33,6 @@ class EpisodeKeypoints:
 
 
 ALWAYS = np.iinfo(np.int64).max
-NONE = EpisodeKeypoints(np.zeros((len(KEYPOINT_NAMES), 2), np.float32),
-                        np.full(len(KEYPOINT_NAMES), -1, np.int64))
 
 
 def episode_keypoints(meta: dict[str, Any]) -> EpisodeKeypoints:

@@ -16,8 +16,6 @@ def add_runtime_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--image-size", type=int, default=224, help="camera side (default 224)")
     p.add_argument("--intra-op-threads", type=int, default=1,
                    help="torch threads per stage thread (default 1)")
-    p.add_argument("--background-nice", type=int, default=0,
-                   help="niceness added to the slow and mid threads (default 0)")
     p.add_argument("--sync-threads", type=int, default=0,
                    help="torch threads of the synchronous loop (default 0 = every core)")
     add_precision_arguments(p, default="bf16")
@@ -28,8 +26,8 @@ DEFAULT_RT_PRIORITY = 10
 
 
 def add_precision_arguments(p: argparse.ArgumentParser, default: str) -> None:
-    """``--precision``, ``--channels-last``, ``--gil-switch-interval-ms`` and
-    ``--rt-priority`` (shared by ``mrest bench runtime`` and ``mrest run``)."""
+    """``--precision``, ``--channels-last``, ``--gil-switch-interval-ms``, ``--rt-priority``
+    and ``--background-nice`` (shared by ``mrest bench runtime`` and ``mrest run``)."""
     p.add_argument("--precision", choices=("fp32", "bf16"), default=default,
                    help="slow and mid stages: fp32, or bf16 weights and compute with fp32 "
                         f"outputs (fast head always fp32; default {default})")
@@ -44,6 +42,9 @@ def add_precision_arguments(p: argparse.ArgumentParser, default: str) -> None:
                         f"scheduling (default {DEFAULT_RT_PRIORITY}; needs CAP_SYS_NICE or an "
                         "rtprio limit, else the run goes on at normal priority and the metrics "
                         "say so)")
+    p.add_argument("--background-nice", type=int, default=0, metavar="N",
+                   help="niceness added to every stage thread but the fast one, so the fast "
+                        "loop (and a simulated robot) get the CPU first (default 0)")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -44,9 +44,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="watchdog: this many missed deadlines in a row trip (default 5)")
     # fp32 by default: the same arithmetic as training and simulated evaluation; bf16 is the
     # opt-in speed-up for CPUs with AMX / AVX512-bf16 (or to hold 5/20 Hz on a small CPU)
-    p.add_argument("--background-nice", type=int, default=0, metavar="N",
-                   help="niceness added to every stage thread but the fast one, so the fast "
-                        "loop and the simulated robot get the CPU first (default 0)")
     add_precision_arguments(p, default="fp32")
     p.set_defaults(func=run)
 
