@@ -121,7 +121,7 @@ def test_rate_override_and_unknown_stage(stage) -> None:
 def test_background_threads_can_be_deprioritised() -> None:
     import os
 
-    from mrest.runtime.executor import lower_thread_priority
+    from mrest.runtime.scheduling import lower_thread_priority
 
     seen: list[int] = []
 

@@ -60,3 +60,19 @@ def test_executor_drives_the_sim_robot(robot: SimRobot) -> None:
     s = res.summary()["stages"]
     assert s["fast"]["ticks"] > 0.25 * 75 * 1.5
     assert robot.steps > 0.25 * 250 * 1.5
+    robot_info = res.summary()["settings"]["robot"]
+    assert robot_info["kind"] == "sim" and robot_info["step_hz"] == 1000.0
+    assert set(robot_info["rt_priority_applied"]) == {"simulation", "receiver"}
+    ft = robot_info["delivery_ms"]["force_torque"]
+    # every sample arrives after its capture time (never published early), and not minutes late
+    assert ft["n"] > 0.25 * 250 * 1.5 and 0.0 <= ft["p50"] <= ft["max"] < 5000.0
+
+
+def test_normal_scheduling_when_asked() -> None:
+    r = SimRobot(config=SimRobotConfig(max_duration_s=5.0, rt_priority=0))
+    try:
+        r.start(WallClock(), lambda s, t, x: None)
+        time.sleep(0.3)
+        assert r.describe()["rt_priority_applied"] == {"simulation": False, "receiver": False}
+    finally:
+        r.stop()

@@ -21,7 +21,7 @@ stage is untouched.
 
 from __future__ import annotations
 
-import os
+import contextlib
 import sys
 import threading
 from collections.abc import Callable
@@ -36,6 +36,7 @@ from mrest.runtime.clock import WallClock
 from mrest.runtime.metrics import RunMetrics
 from mrest.runtime.precision import PrecisionConfig, with_precision
 from mrest.runtime.robots.base import Robot
+from mrest.runtime.scheduling import frozen_heap, lower_thread_priority, realtime_thread
 from mrest.runtime.stepper import PolicyStepper, action_to_numpy
 from mrest.runtime.watchdog import Trip, Watchdog, WatchdogConfig
 from mrest.schedule import num_ticks, tick_time_ns
@@ -104,24 +105,6 @@ class RunResult:
 
 
 StatusCallback = Callable[[float, "Executor"], None]
-
-
-def realtime_thread(priority: int) -> bool:
-    """Put the calling thread under SCHED_FIFO at ``priority``; False where not permitted."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))  # 0 = this thread
-        return True
-    except (AttributeError, OSError):  # not Linux, or no CAP_SYS_NICE / rtprio limit
-        return False
-
-
-def lower_thread_priority(by: int) -> None:
-    """Raise the calling thread's niceness by ``by`` (Linux threads have their own)."""
-    try:
-        tid = threading.get_native_id()
-        os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + by)
-    except (AttributeError, OSError):  # not Linux, or not permitted: run at normal priority
-        pass
 
 
 class Executor:
@@ -216,10 +199,12 @@ class Executor:
         interrupted = False
         end_ns = round(duration_s * 1e9)
         started = False
+        heap = contextlib.ExitStack()
         try:
             torch.set_num_threads(self.config.intra_op_threads)
             self.robot.prepare()
             self.warmup()
+            heap.enter_context(frozen_heap())  # after warm-up: its allocations are long-lived too
             sys.setswitchinterval(self.config.gil_switch_interval_s)
             self.clock.restart()
             started = True
@@ -246,6 +231,7 @@ class Executor:
                 t.join(timeout=10.0)
             self.robot.stop()
             sys.setswitchinterval(old_switch)
+            heap.close()
         bufs = self.stepper.streams
         return RunResult(
             duration_s=elapsed, metrics=self.metrics, trip=self.watchdog.trip,
@@ -262,7 +248,8 @@ class Executor:
                 "gil_switch_interval_s": self.config.gil_switch_interval_s,
                 "background_nice": self.config.background_nice,
                 "action_rt_priority": self.config.action_rt_priority,
-                "action_rt_priority_applied": self._rt_applied}
+                "action_rt_priority_applied": self._rt_applied,
+                "robot": self.robot.describe()}
 
     def status_line(self, t_s: float) -> str:
         """One line: achieved rate per stage, fast-loop lateness, misses, rejects, trip."""

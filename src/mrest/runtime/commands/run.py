@@ -75,6 +75,10 @@ def check_streams(policy: Any, robot: Any) -> None:
                                 f"the policy was trained on {want.shape} {want.dtype}")
 
 
+SIM_PRIORITY_ABOVE_FAST = 10
+"""SCHED_FIFO levels the simulated robot's threads run above the fast loop."""
+
+
 def make_robot(args: argparse.Namespace, policy: Any) -> Any:
     if args.robot == "replay":
         if not args.data:
@@ -92,8 +96,11 @@ def make_robot(args: argparse.Namespace, policy: Any) -> Any:
     if name not in (None, "coarse"):
         raise UserError(f"--robot sim runs MT-Coarse, but this checkpoint was trained on suite "
                         f"{name!r}; use --robot replay --data DATASET for it")
+    # The simulated sensors run above the fast loop, as hardware would; --rt-priority 0 asks
+    # for normal scheduling everywhere.
+    sim_priority = min(99, args.rt_priority + SIM_PRIORITY_ABOVE_FAST) if args.rt_priority else 0
     return SimRobot.for_policy(policy, suite=suite, seed=args.seed,
-                               max_duration_s=args.duration + 5.0)
+                               max_duration_s=args.duration + 5.0, rt_priority=sim_priority)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -13,6 +13,7 @@ from __future__ import annotations
 import abc
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -91,3 +92,8 @@ class Robot(abc.ABC):
     def errors(self) -> list[str]:
         """Faults the robot's own thread hit (e.g. the simulation raised)."""
         return []
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-able settings and counters of the robot link that shape timing (recorded with
+        the run's metrics); empty by default."""
+        return {}

@@ -9,11 +9,21 @@ a real robot's sensors do not share the policy's interpreter either.
 
 The simulation process owns the MuJoCo model and its renderer. It steps the environment with
 physics and the operational-space controller at ``physics_hz`` (1 kHz by default) in slices of
-``1 / step_hz`` (2 ms by default), waiting for the wall clock before each slice so that a sample
-is never published before its capture time; after each slice it sends every sample the slice
-captured (cameras at 30 Hz, force-torque and proprioception at 250 Hz, each at its own rate),
-stamped with its capture time = sim time on the runtime's wall clock (``time.monotonic_ns`` is
-system-wide, so both processes share the clock origin).
+``1 / step_hz`` (1 ms by default: one physics step), waiting for the wall clock before each slice
+so that a sample is never published before its capture time; after each slice that captured
+samples it sends them (cameras at 30 Hz, force-torque and proprioception at 250 Hz, each at its
+own rate), stamped with its capture time = sim time on the runtime's wall clock
+(``time.monotonic_ns`` is system-wide, so both processes share the clock origin).
+
+Timing: the simulation stands for sensor hardware, which does not wait for the policy, so its
+thread and the receiver run under SCHED_FIFO above the runtime's fast loop (``rt_priority``;
+normal scheduling where the OS refuses, recorded in :meth:`SimRobot.describe`). Mesa renders on
+the simulation's own thread (``LP_NUM_THREADS=0``: the frame is drawn at the simulation's
+priority, and at these sizes one thread is no slower), the simulation's heap is frozen before
+the run (a full garbage collection took ~50 ms), and the sample pipe is enlarged so a late
+receiver never blocks the simulation. Before these (2 ms slices, normal priority) the
+force-torque stream reached the policy with gaps up to 14-22 ms and tripped the watchdog's 12 ms
+limit in most 60 s runs; see docs/benchmarks.md.
 
 Actions are the policy's (delta TCP position per control tick + gripper). :meth:`apply_action`
 sends one; the simulation applies the newest at its next slice through the environment's own
@@ -24,6 +34,7 @@ and lead limit), so limits live in one place. :meth:`hold` freezes the target at
 from __future__ import annotations
 
 import contextlib
+import gc
 import multiprocessing as mp
 import os
 import threading
@@ -36,6 +47,7 @@ import numpy as np
 
 from mrest.runtime.clock import Clock, WallClock, sleep_until_monotonic
 from mrest.runtime.robots.base import Command, Robot, SampleSink
+from mrest.runtime.scheduling import realtime_thread
 from mrest.streams import StreamSpec
 
 
@@ -45,10 +57,14 @@ class SimRobotConfig:
 
     physics_hz: float = 1000.0
     """Physics and impedance-controller rate."""
-    step_hz: float = 500.0
+    step_hz: float = 1000.0
     """Slices per second the simulation advances (and publishes) at; divides ``physics_hz``.
-    Measured here (load ~4.7, simulation alone): force-torque delivery delay p99 14.9 ms at 250,
-    8.8 at 500, 8.4 at 1000 slices/s (camera renders inside a slice dominate)."""
+    One physics step a slice: a sample waits at most one step to be sent, and a camera render
+    delays only the samples of its own step, not those captured earlier in a longer slice."""
+    rt_priority: int = 20
+    """SCHED_FIFO priority of the simulation thread and the receiver thread (1-99; 0 = normal
+    scheduling). Above the runtime's fast loop (10 by default): sensors do not wait for the
+    policy."""
     seed: int = 0
     """Episode seed (scene, objects, instruction)."""
     max_duration_s: float = 120.0
@@ -84,6 +100,9 @@ class SimRobot(Robot):
         """Slices simulated so far."""
         self.late_slices = 0
         """Slices that started after their wall-clock time (the simulation fell behind)."""
+        self._rt_applied = {"simulation": False, "receiver": False}
+        self._delivery_ns: dict[str, list[int]] = {}
+        self._clock: Clock | None = None
 
     @classmethod
     def for_policy(cls, policy: Any, suite: Mapping[str, Any] | None = None, seed: int = 0,
@@ -110,9 +129,11 @@ class SimRobot(Robot):
             return
         ctx = mp.get_context("spawn")  # never fork a process that holds torch thread pools
         self._samples, child_out = ctx.Pipe(duplex=False)
+        enlarge_pipe(self._samples.fileno())
         child_in, self._commands = ctx.Pipe(duplex=False)
         proc = ctx.Process(target=_simulation_main, name="mrest-sim-robot", daemon=True,
-                           args=(self.env_config, self.config.seed, child_out, child_in))
+                           args=(self.env_config, self.config.seed, child_out, child_in,
+                                 self.config.rt_priority))
         proc.start()  # a script that spawns must guard its main code (``__main__`` idiom)
         self._proc = proc
         child_out.close()
@@ -129,7 +150,7 @@ class SimRobot(Robot):
         if msg[0] == "error":
             self._errors.append(msg[1])
             return
-        _, self.instruction, self._target, self._tcp = msg
+        _, self.instruction, self._target, self._tcp, self._rt_applied["simulation"] = msg
 
     def start(self, clock: Clock, sink: SampleSink) -> None:
         if not isinstance(clock, WallClock):
@@ -137,12 +158,17 @@ class SimRobot(Robot):
         self.prepare()
         if self._errors:
             return
+        self._clock = clock
         self._send(("go", clock.origin_ns))
         self._receiver = threading.Thread(target=self._receive, args=(sink,),
                                           name="sim-receiver", daemon=True)
         self._receiver.start()
 
     def _receive(self, sink: SampleSink) -> None:
+        if self.config.rt_priority > 0:
+            self._rt_applied["receiver"] = realtime_thread(self.config.rt_priority)
+        now = self._clock.now_ns if self._clock is not None else time.monotonic_ns
+        delivery = self._delivery_ns
         while True:
             try:
                 msg = self._samples.recv()
@@ -150,8 +176,10 @@ class SimRobot(Robot):
                 return
             if msg[0] == "slice":
                 _, samples, self._target, self._tcp, self.steps, self.late_slices = msg
+                t_arrival = now()
                 for name, t, sample in samples:
                     sink(name, t, sample)
+                    delivery.setdefault(name, []).append(t_arrival - t)
             elif msg[0] == "error":
                 self._errors.append(msg[1])
             elif msg[0] == "stopped":
@@ -198,6 +226,21 @@ class SimRobot(Robot):
         """Measured TCP position (m) as of the newest slice, or None before the start."""
         return None if self._tcp is None else np.array(self._tcp)
 
+    def describe(self) -> dict[str, Any]:
+        """Timing settings, whether the OS granted them, and each stream's delivery delay
+        (capture to arrival in the runtime's process, ms)."""
+        delays = {}
+        for name, d in list(self._delivery_ns.items()):
+            a = np.asarray(d, np.float64) / 1e6
+            if a.size:
+                delays[name] = {"p50": float(np.percentile(a, 50)),
+                                "p99": float(np.percentile(a, 99)), "max": float(a.max()),
+                                "n": int(a.size)}
+        return {"kind": "sim", "physics_hz": self.config.physics_hz,
+                "step_hz": self.config.step_hz, "rt_priority": self.config.rt_priority,
+                "rt_priority_applied": dict(self._rt_applied), "slices": self.steps,
+                "late_slices": self.late_slices, "delivery_ms": delays}
+
     def errors(self) -> list[str]:
         if self._proc is not None and self._proc.exitcode not in (None, 0) and not self._errors:
             self._errors.append(f"simulation process exited with code {self._proc.exitcode}")
@@ -207,9 +250,20 @@ class SimRobot(Robot):
 # -------------------------------------------------------------------- the child process
 
 
-def _simulation_main(env_config: Any, seed: int, out: Any, commands: Any) -> None:
+def enlarge_pipe(fd: int, size: int = 1 << 20) -> None:
+    """Raise a pipe's buffer (Linux; 64 KiB by default, ~2 slices with camera frames) so a
+    writer does not block while its reader is briefly descheduled; best effort."""
+    with contextlib.suppress(AttributeError, OSError):
+        import fcntl
+
+        fcntl.fcntl(fd, fcntl.F_SETPIPE_SZ, size)
+
+
+def _simulation_main(env_config: Any, seed: int, out: Any, commands: Any,
+                     rt_priority: int) -> None:
     """Entry point of the simulation process."""
     os.environ.setdefault("MUJOCO_GL", "egl")
+    os.environ.setdefault("LP_NUM_THREADS", "0")  # Mesa llvmpipe: draw on this thread
     env = None
     try:
         from mrest.envs.suites.coarse import CoarseEnv
@@ -217,7 +271,10 @@ def _simulation_main(env_config: Any, seed: int, out: Any, commands: Any) -> Non
         env = CoarseEnv(config=env_config)
         obs, info = env.reset(seed=seed)
         sim = env.sim
-        out.send(("prepared", info["instruction"], sim.target.copy(), _tcp(sim)))
+        gc.collect()
+        gc.freeze()  # the scene, MuJoCo and numpy live for the whole run (see module doc)
+        rt = realtime_thread(rt_priority) if rt_priority > 0 else False
+        out.send(("prepared", info["instruction"], sim.target.copy(), _tcp(sim), rt))
         msg = commands.recv()
         if msg[0] != "go":
             return
@@ -265,7 +322,9 @@ def _run_slices(env: Any, obs: dict, origin_ns: int, out: Any, commands: Any) ->
             action = np.array([0.0, 0.0, 0.0, grip], np.float32)  # keep the target
         obs, *_ = env.step(action)
         steps += 1
-        out.send(("slice", _samples(obs, offset), sim.target.copy(), _tcp(sim), steps, late))
+        samples = _samples(obs, offset)
+        if samples:  # most 1 ms slices capture nothing (force-torque is 250 Hz)
+            out.send(("slice", samples, sim.target.copy(), _tcp(sim), steps, late))
 
 
 def _samples(obs: dict, offset: int) -> list[tuple[str, int, np.ndarray]]:
