@@ -33,8 +33,9 @@ from mrest.runtime.robots.sim import SimRobot, SimRobotConfig
 from mrest.runtime.scheduling import realtime_thread
 
 VARIANTS = {
-    "previous (2 ms slices, normal priority)": {"step_hz": 500.0, "rt_priority": 0},
-    "current default (1 ms slices, SCHED_FIFO 20)": {},
+    "normal priority (as before)": {"rt_priority": 0},
+    "current default (SCHED_FIFO 20)": {},
+    "1 ms slices, SCHED_FIFO 20": {"step_hz": 1000.0},
 }
 
 
@@ -73,6 +74,16 @@ def wakeup_probe(duration_s: float, busy: bool) -> dict[str, float | int | bool]
     return result
 
 
+def process_cpu_s(pid: int) -> float | None:
+    """User + system CPU seconds of a process so far (Linux ``/proc``), else None."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def sim_delivery(duration_s: float, overrides: dict) -> dict:
     robot = SimRobot("cpu", SimRobotConfig(max_duration_s=duration_s + 5.0, **overrides))
     arrivals: list[int] = []
@@ -86,10 +97,12 @@ def sim_delivery(duration_s: float, overrides: dict) -> dict:
 
     robot.prepare()
     robot.start(clock, sink)
+    cpu0 = process_cpu_s(robot._proc.pid)  # the scene build is not part of the run
     end = time.monotonic() + duration_s
     while time.monotonic() < end:
         robot.apply_action(np.zeros(4, np.float32), clock.now_ns())
         time.sleep(1 / 75)
+    cpu_s = process_cpu_s(robot._proc.pid)
     robot.stop()
     d = robot.describe()
     if len(arrivals) < 2:
@@ -99,6 +112,8 @@ def sim_delivery(duration_s: float, overrides: dict) -> dict:
     delay = (np.asarray(arrivals) - np.asarray(captures)) / 1e6
     return {"settings": {k: d[k] for k in ("step_hz", "rt_priority", "rt_priority_applied")},
             "slices": d["slices"], "late_slices": d["late_slices"],
+            "simulation_cpu_share": None if cpu_s is None or cpu0 is None
+            else (cpu_s - cpu0) / duration_s,
             "force_torque_delivery_ms": d["delivery_ms"].get("force_torque"),
             "force_torque_arrival_gap_ms": {
                 "p99": float(np.percentile(gaps, 99)), "max": float(gaps.max()),

@@ -61,7 +61,7 @@ def test_executor_drives_the_sim_robot(robot: SimRobot) -> None:
     assert s["fast"]["ticks"] > 0.25 * 75 * 1.5
     assert robot.steps > 0.25 * 250 * 1.5
     robot_info = res.summary()["settings"]["robot"]
-    assert robot_info["kind"] == "sim" and robot_info["step_hz"] == 1000.0
+    assert robot_info["kind"] == "sim" and robot_info["step_hz"] == 500.0
     assert set(robot_info["rt_priority_applied"]) == {"simulation", "receiver"}
     ft = robot_info["delivery_ms"]["force_torque"]
     # every sample arrives after its capture time (never published early), and not minutes late

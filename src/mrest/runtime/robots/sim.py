@@ -9,9 +9,9 @@ a real robot's sensors do not share the policy's interpreter either.
 
 The simulation process owns the MuJoCo model and its renderer. It steps the environment with
 physics and the operational-space controller at ``physics_hz`` (1 kHz by default) in slices of
-``1 / step_hz`` (1 ms by default: one physics step), waiting for the wall clock before each slice
-so that a sample is never published before its capture time; after each slice that captured
-samples it sends them (cameras at 30 Hz, force-torque and proprioception at 250 Hz, each at its
+``1 / step_hz`` (2 ms by default), waiting for the wall clock before each slice so that a
+sample is never published before its capture time; after each slice that captured samples it
+sends them (cameras at 30 Hz, force-torque and proprioception at 250 Hz, each at its
 own rate), stamped with its capture time = sim time on the runtime's wall clock
 (``time.monotonic_ns`` is system-wide, so both processes share the clock origin).
 
@@ -21,9 +21,11 @@ normal scheduling where the OS refuses, recorded in :meth:`SimRobot.describe`). 
 the simulation's own thread (``LP_NUM_THREADS=0``: the frame is drawn at the simulation's
 priority, and at these sizes one thread is no slower), the simulation's heap is frozen before
 the run (a full garbage collection took ~50 ms), and the sample pipe is enlarged so a late
-receiver never blocks the simulation. Before these (2 ms slices, normal priority) the
-force-torque stream reached the policy with gaps up to 14-22 ms and tripped the watchdog's 12 ms
-limit in most 60 s runs; see docs/benchmarks.md.
+receiver never blocks the simulation. Before these (normal priority) the force-torque stream
+reached the policy with gaps up to 14-22 ms and tripped the watchdog's 12 ms limit in most runs
+within seconds; see docs/benchmarks.md. The simulation is kept cheap because it runs above
+everything: at 1 ms slices it used ~60% of a core, and Linux throttles real-time threads that
+take over 95% of a CPU for the rest of each second (50 ms stalls, measured).
 
 Actions are the policy's (delta TCP position per control tick + gripper). :meth:`apply_action`
 sends one; the simulation applies the newest at its next slice through the environment's own
@@ -57,10 +59,10 @@ class SimRobotConfig:
 
     physics_hz: float = 1000.0
     """Physics and impedance-controller rate."""
-    step_hz: float = 1000.0
+    step_hz: float = 500.0
     """Slices per second the simulation advances (and publishes) at; divides ``physics_hz``.
-    One physics step a slice: a sample waits at most one step to be sent, and a camera render
-    delays only the samples of its own step, not those captured earlier in a longer slice."""
+    A sample waits at most one slice to be sent. 1000 cut the delivery p99 by ~0.5 ms but
+    doubled the simulation's Python overhead per simulated second (see the module doc)."""
     rt_priority: int = 20
     """SCHED_FIFO priority of the simulation thread and the receiver thread (1-99; 0 = normal
     scheduling). Above the runtime's fast loop (10 by default): sensors do not wait for the
