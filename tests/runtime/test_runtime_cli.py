@@ -79,7 +79,10 @@ def test_bench_runtime_json_keys(tmp_path) -> None:
 
 
 @pytest.mark.slow
-def test_ctrl_c_stops_cleanly_and_still_writes_outputs(runtime_checkpoint, tmp_path) -> None:
+@pytest.mark.parametrize(("signame", "code", "said"), [("SIGINT", 130, "interrupted"),
+                                                       ("SIGTERM", 143, "terminated (SIGTERM)")])
+def test_ctrl_c_or_sigterm_stops_cleanly_and_still_writes_outputs(
+        runtime_checkpoint, tmp_path, signame, code, said) -> None:
     import signal
     import subprocess
     import sys
@@ -100,11 +103,11 @@ def test_ctrl_c_stops_cleanly_and_still_writes_outputs(runtime_checkpoint, tmp_p
     while "t=" not in line and time.monotonic() < deadline:  # wait for the live status line
         line = proc.stderr.readline()
     time.sleep(1.0)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(getattr(signal, signame))
     # A hang guard, not a speed bound: after Ctrl-C the run joins its threads, then writes the
     # metrics JSON and the timeline plot, which took over 60 s on a 2-core box at load ~6.
     _, err = proc.communicate(timeout=240)
-    assert proc.returncode == 130, err
+    assert proc.returncode == code, err
     m = json.loads((out / "metrics.json").read_text())
     assert m["interrupted"] is True and 1.0 < m["duration_s"] < 30
-    assert m["stages"]["fast"]["ticks"] > 0 and "stopped cleanly" in err
+    assert m["stages"]["fast"]["ticks"] > 0 and f"{said}; robot stopped cleanly" in err

@@ -12,8 +12,12 @@ held position), 130 on Ctrl-C (outputs are still written).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import signal
 import sys
+import threading
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -103,6 +107,26 @@ def make_robot(args: argparse.Namespace, policy: Any) -> Any:
                                max_duration_s=args.duration + 5.0, rt_priority=sim_priority)
 
 
+@contextlib.contextmanager
+def sigterm_as_interrupt() -> Iterator[list[bool]]:
+    """Inside, SIGTERM (``kill``, systemd, docker stop) takes Ctrl-C's path: the robot holds,
+    threads join, metrics are written. Yields a list that becomes ``[True]`` once it came."""
+    came: list[bool] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield came  # signal handlers can only be set from the main thread
+        return
+
+    def on_term(signum: int, frame: Any) -> None:
+        came.append(True)
+        raise KeyboardInterrupt
+
+    old = signal.signal(signal.SIGTERM, on_term)
+    try:
+        yield came
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
 def run(args: argparse.Namespace) -> int:
     if args.duration <= 0:
         raise UserError(f"--duration must be > 0, got {args.duration}")
@@ -159,7 +183,8 @@ def run(args: argparse.Namespace) -> int:
             last_line[0] = t_s
             print(line, file=sys.stderr, flush=True)
 
-    result = ex.run(args.duration, on_status=status)
+    with sigterm_as_interrupt() as terminated:
+        result = ex.run(args.duration, on_status=status)
     if tty:
         print(file=sys.stderr)
     summary = result.summary(per_action=True)
@@ -171,8 +196,9 @@ def run(args: argparse.Namespace) -> int:
     print(ex.status_line(result.duration_s), file=sys.stderr)
     print(f"wrote {out / 'metrics.json'} and {out / 'timeline.png'}", file=sys.stderr)
     if result.interrupted:
-        print("mrest run: interrupted; robot stopped cleanly", file=sys.stderr)
-        return 130
+        how = "terminated (SIGTERM)" if terminated else "interrupted"
+        print(f"mrest run: {how}; robot stopped cleanly", file=sys.stderr)
+        return 143 if terminated else 130
     if result.trip is not None:
         print(f"mrest run: watchdog tripped, robot held position: {result.trip.detail}",
               file=sys.stderr)
