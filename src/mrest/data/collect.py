@@ -50,6 +50,29 @@ class CollectConfig:
     """DART-style noise injection: the executed motion is the expert's plus Gaussian noise of
     this std (as a fraction of the action bound per axis); the *recorded* action stays the
     expert's clean one, so demonstrations show how to recover from small drifts (0 = off)."""
+    bursts: BurstConfig = field(default_factory=lambda: BurstConfig())
+    """Perturbation bursts (DART-style, off by default): see :class:`BurstConfig`."""
+
+
+@dataclass(frozen=True)
+class BurstConfig:
+    """Perturbation bursts while collecting: for ``duration_s`` the env executes a straight
+    random motion of ``distance_m`` instead of the expert's motion, while the recorded action
+    stays the expert's clean one; then the expert brings the hand back. Per-tick noise
+    (``action_noise``) barely moves the hand off its path with an expert that servos its own
+    commanded target (it undoes each tick's noise on the next), so demonstrations never show
+    the centimetre-scale corrections a policy needs once it arrives beside the object; a burst
+    puts the hand there. Bursts only start where the expert says it may be perturbed
+    (``expert.perturbable``, e.g. while approaching, not while holding an object)."""
+
+    rate_hz: float = 0.0
+    """Expected bursts per second of perturbable time (0 = off)."""
+    distance_m: float = 0.015
+    """How far a burst moves the commanded target (m)."""
+    duration_s: float = 0.2
+    """How long a burst lasts (s)."""
+    vertical: float = 0.5
+    """Vertical share of a burst's direction (0 = horizontal only)."""
 
 
 @dataclass
@@ -71,13 +94,15 @@ class EpisodeRecord:
 
 
 def record_episode(env: Any, expert: Any, seed: int, attempt: int,
-                   action_noise: float = 0.0) -> EpisodeRecord:
+                   action_noise: float = 0.0, bursts: BurstConfig | None = None
+                   ) -> EpisodeRecord:
     """Run the expert for one episode and keep every sample of every stream.
 
     With ``action_noise > 0`` the env executes a perturbed action (noise seeded by ``seed``)
     while the recorded ``action`` stream holds the expert's clean action (DART).
     """
     perturb = _action_perturber(env, seed, action_noise)
+    burst = _Bursts(env, seed, bursts or BurstConfig())
     obs, _ = env.reset(seed=seed)
     expert.reset(env)
     times: dict[str, list[np.ndarray]] = collections.defaultdict(list)
@@ -97,7 +122,8 @@ def record_episode(env: Any, expert: Any, seed: int, attempt: int,
         a = np.asarray(expert.act(env), dtype=np.float32)
         act_t.append(env.time_ns)
         act.append(a)
-        obs, _, term, trunc, info = env.step(perturb(a))
+        executed = burst.apply(a, bool(getattr(expert, "perturbable", True)))
+        obs, _, term, trunc, info = env.step(perturb(executed))
         keep(obs)
         if term or trunc:
             break
@@ -108,7 +134,7 @@ def record_episode(env: Any, expert: Any, seed: int, attempt: int,
     success = bool(info["is_success"])
     meta = {**env.episode_meta(), "seed": int(seed), "attempt": int(attempt),
             "success": success, "expert": type(expert).__name__,
-            "action_noise": float(action_noise)}
+            "action_noise": float(action_noise), "bursts": burst.count}
     return EpisodeRecord(attempt, int(seed), env.instruction, env.split, env.task, success,
                          int(env.time_ns), meta, times_np, data_np)
 
@@ -133,13 +159,45 @@ def _action_perturber(env: Any, seed: int, noise: float):
     return perturb
 
 
+class _Bursts:
+    """Replaces the expert's motion by a straight random one during bursts (BurstConfig)."""
+
+    def __init__(self, env: Any, seed: int, cfg: BurstConfig):
+        if cfg.rate_hz < 0 or cfg.distance_m < 0 or cfg.duration_s <= 0:
+            raise ValueError(f"burst rate and distance must be >= 0 and duration > 0: {cfg}")
+        self.cfg = cfg
+        hz = float(env.control_hz)
+        self.ticks = max(1, round(cfg.duration_s * hz))
+        self.p_start = cfg.rate_hz / hz
+        self.left = 0
+        self.step = np.zeros(3, np.float32)
+        self.count = 0
+        self.rng = np.random.default_rng([int(seed), 0xB5])
+
+    def apply(self, a: np.ndarray, perturbable: bool) -> np.ndarray:
+        if self.left == 0 and perturbable and self.p_start > 0 and \
+                self.rng.random() < self.p_start:
+            d = self.rng.normal(size=3)
+            d[2] *= self.cfg.vertical
+            d /= max(float(np.linalg.norm(d)), 1e-9)
+            self.step = (d * self.cfg.distance_m / self.ticks).astype(np.float32)
+            self.left, self.count = self.ticks, self.count + 1
+        if self.left == 0:
+            return a
+        self.left -= 1
+        out = a.copy()
+        out[:3] = self.step  # the gripper command stays the expert's
+        return out
+
+
 # --------------------------------------------------------------------------- workers
 
 _WORKER: dict[str, Any] = {}
 
 
 def _worker_init(suite: str, split: str, env_kwargs: dict[str, Any],
-                 one_thread: bool = False, action_noise: float = 0.0) -> None:
+                 one_thread: bool = False, action_noise: float = 0.0,
+                 bursts: BurstConfig | None = None) -> None:
     if one_thread:  # K workers on K cores: no extra BLAS / software-GL raster threads each
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         os.environ.setdefault("LP_NUM_THREADS", "0")  # llvmpipe: rasterise in this thread
@@ -147,13 +205,14 @@ def _worker_init(suite: str, split: str, env_kwargs: dict[str, Any],
     from mrest.envs.suites import make_env, make_expert
 
     env = make_env(suite, split=split, **env_kwargs)
-    _WORKER.update(env=env, expert=make_expert(suite, env), action_noise=action_noise)
+    _WORKER.update(env=env, expert=make_expert(suite, env), action_noise=action_noise,
+                   bursts=bursts)
 
 
 def _worker_run(args: tuple[int, int]) -> EpisodeRecord:
     attempt, seed = args
     return record_episode(_WORKER["env"], _WORKER["expert"], seed, attempt,
-                          _WORKER["action_noise"])
+                          _WORKER["action_noise"], _WORKER["bursts"])
 
 
 def _attempt_results(cfg: CollectConfig, first_attempt: int, max_attempts: int):
@@ -163,7 +222,7 @@ def _attempt_results(cfg: CollectConfig, first_attempt: int, max_attempts: int):
     attempts = ((i, episode_seed(cfg.seed, i))
                 for i in range(first_attempt, first_attempt + max_attempts))
     if cfg.workers <= 1:
-        _worker_init(cfg.suite, cfg.split, cfg.env_kwargs, False, cfg.action_noise)
+        _worker_init(cfg.suite, cfg.split, cfg.env_kwargs, False, cfg.action_noise, cfg.bursts)
         try:
             for a in attempts:
                 yield _worker_run(a)
@@ -172,7 +231,8 @@ def _attempt_results(cfg: CollectConfig, first_attempt: int, max_attempts: int):
         return
     ctx = mp.get_context("spawn")  # fresh GL contexts; no forked MuJoCo/OpenGL state
     with ctx.Pool(cfg.workers, _worker_init,
-                  (cfg.suite, cfg.split, cfg.env_kwargs, True, cfg.action_noise)) as pool:
+                  (cfg.suite, cfg.split, cfg.env_kwargs, True, cfg.action_noise,
+                   cfg.bursts)) as pool:
         pending: collections.deque = collections.deque()
         for a in attempts:
             pending.append(pool.apply_async(_worker_run, (a,)))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import Any
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -27,9 +28,32 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="DART noise injection: execute the expert's motion plus Gaussian noise "
                         "of this std (fraction of the action bound); the recorded action stays "
                         "the clean expert action (default: 0, off)")
+    add_burst_arguments(p)
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)
+
+
+def add_burst_arguments(p: argparse.ArgumentParser, rate_default: float = 0.0) -> None:
+    """``--burst-rate`` / ``--burst-distance`` / ``--burst-seconds`` (mrest collect, quickstart)."""
+    p.add_argument("--burst-rate", type=float, default=rate_default, metavar="HZ",
+                   help="perturbation bursts per second while the expert approaches: the hand "
+                        "is pushed off its path, the recorded action stays the expert's (DART; "
+                        f"default: {rate_default:g}, 0 = off)")
+    p.add_argument("--burst-distance", type=float, default=0.015, metavar="M",
+                   help="how far a burst moves the hand (default: 0.015 m)")
+    p.add_argument("--burst-seconds", type=float, default=0.2, metavar="S",
+                   help="how long a burst lasts (default: 0.2 s)")
+
+
+def bursts_from_args(args: argparse.Namespace) -> Any:
+    from mrest.cli import UserError
+    from mrest.data.collect import BurstConfig
+
+    if args.burst_rate < 0 or args.burst_distance < 0 or args.burst_seconds <= 0:
+        raise UserError("--burst-rate and --burst-distance must be >= 0, --burst-seconds > 0")
+    return BurstConfig(rate_hz=args.burst_rate, distance_m=args.burst_distance,
+                       duration_s=args.burst_seconds)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -54,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = CollectConfig(suite=args.suite, episodes=args.episodes, out=args.out,
                         split=args.split, workers=args.workers, seed=args.seed,
                         keep_failures=args.keep_failures, env_kwargs=env_kwargs,
-                        action_noise=args.action_noise)
+                        action_noise=args.action_noise, bursts=bursts_from_args(args))
     try:
         summary = collect(cfg, progress=not args.no_progress)
     except (DatasetError, ValueError) as e:

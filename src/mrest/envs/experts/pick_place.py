@@ -57,6 +57,12 @@ class PickPlaceExpert:
     def reset(self, env: Any) -> None:
         self.phase, self._wait, self._lost = "approach", 0, 0
 
+    @property
+    def perturbable(self) -> bool:
+        """Whether collection may perturb the hand now (BurstConfig): on the way to the object,
+        not while closing on, carrying or pushing it."""
+        return self.phase in ("approach", "descend")
+
     def _move(self, s: dict, goal: np.ndarray, speed: float) -> np.ndarray:
         delta = goal - s["tcp_target"]
         n = float(np.linalg.norm(delta))
