@@ -89,3 +89,40 @@ def test_action_noise_perturbs_execution_but_records_the_clean_expert_action(tmp
     with pytest.raises(ValueError, match="action_noise"):
         collect(CollectConfig(episodes=1, out=str(tmp_path / "bad"), action_noise=-1.0),
                 progress=False)
+
+
+def test_bursts_push_the_hand_off_its_path_and_record_the_expert_action(tmp_path):
+    """A burst moves the executed target ~distance off the clean path; labels stay clean."""
+    from mrest.data.collect import BurstConfig
+
+    clean = collect(CollectConfig(episodes=1, out=str(tmp_path / "clean"), env_kwargs=FAST),
+                    progress=False)
+    burst = collect(CollectConfig(episodes=1, out=str(tmp_path / "burst"), env_kwargs=FAST,
+                                  bursts=BurstConfig(rate_hz=4.0, distance_m=0.02)),
+                    progress=False)
+    assert clean["written"] == burst["written"] == 1
+    a, b = Dataset.open(tmp_path / "clean"), Dataset.open(tmp_path / "burst")
+    assert b.episodes[0].meta["bursts"] >= 1 and a.episodes[0].meta["bursts"] == 0
+    pa, pb = a.read(0, "proprio"), b.read(0, "proprio")
+    n = min(len(pa), len(pb))
+    gap = np.linalg.norm(pa[:n, :3] - pb[:n, :3], axis=1)
+    assert gap.max() > 0.008  # centimetre-scale excursions, unlike per-tick noise
+    act = b.read(0, "action")
+    assert np.all(np.abs(act[:, :3]) <= 0.01 + 1e-7)
+
+
+def test_bursts_only_when_perturbable_and_keep_the_gripper_command() -> None:
+    from types import SimpleNamespace
+
+    from mrest.data.collect import BurstConfig, _Bursts
+
+    b = _Bursts(SimpleNamespace(control_hz=75.0), seed=1,
+                cfg=BurstConfig(rate_hz=75.0, distance_m=0.03, duration_s=0.2))
+    a = np.array([0.001, 0.0, 0.0, 1.0], np.float32)
+    assert np.array_equal(b.apply(a, perturbable=False), a) and b.count == 0
+    out = [b.apply(a, perturbable=True) for _ in range(15)]  # one burst of 15 ticks
+    assert b.count == 1 and all(o[3] == 1.0 for o in out)
+    travel = np.sum([o[:3] for o in out], axis=0)
+    assert np.linalg.norm(travel) == pytest.approx(0.03, rel=1e-5)
+    with pytest.raises(ValueError, match="burst"):
+        _Bursts(SimpleNamespace(control_hz=75.0), 0, BurstConfig(rate_hz=-1.0))
