@@ -66,6 +66,11 @@ class PolicyConfig:
     wrist_keypoint: bool = False
     """Read the named object's (x, y) offset from the hand off the wrist CLS and give it to
     the head (supervised by ``train.keypoint_loss_weight``; not in the paper)."""
+    fast_text: bool = False
+    """The fast head also reads the instruction (its embedding, mapped linearly, is added to
+    the force-torque/proprio embedding; not in the paper). At an episode's first ticks the
+    mid output does not exist yet, and the task decides the first gripper command (MT-Coarse's
+    push closes the gripper first, the picks open it): without it the head guesses."""
     grounding_prior: bool = True
     """Start the target token's attention from the VLM's zero-shot patch-text grounding,
     where the backbone has one (``mini`` does; CLIP's patches are not text-aligned)."""

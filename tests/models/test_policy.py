@@ -23,7 +23,7 @@ INSTR = "pick up the red block"
 
 
 def make_policy(clip_dir, first_person="wrist_rgb", latency=(0.0, 0.0, 0.0), ft_window=1,
-                finetune=False, target_token=False) -> MResTPolicy:
+                finetune=False, target_token=False, fast_text=False) -> MResTPolicy:
     from dataclasses import replace
 
     from mrest.models.factory import with_ft_window
@@ -32,7 +32,8 @@ def make_policy(clip_dir, first_person="wrist_rgb", latency=(0.0, 0.0, 0.0), ft_
     stages = with_ft_window(tiny_stages(first_person, latency), streams, ft_window)
     torch.manual_seed(0)
     vlm = build_backbone("hf-clip", path=clip_dir)
-    cfg = replace(tiny_policy_cfg(), ft_window=ft_window, target_token=target_token)
+    cfg = replace(tiny_policy_cfg(), ft_window=ft_window, target_token=target_token,
+                  fast_text=fast_text)
     return MResTPolicy(cfg, streams, stages, vlm,
                        augment=tiny_augment(), finetune_vlm=finetune)
 
@@ -190,3 +191,24 @@ def test_discrete_gripper_action_in_env_units(tiny_clip_dir):
     assert a[0, 3] == 1.0 and a[1, 3] == -1.0
     mean = torch.tensor(acts[:, :3].mean(0), dtype=torch.float32)
     torch.testing.assert_close(a[1, :3], mean)
+
+
+@pytest.mark.parametrize("fast_text", [False, True])
+def test_fast_text_lets_the_head_tell_tasks_apart_before_the_mid_output(tiny_clip_dir, fast_text):
+    """With the mid output still missing (an episode's first ticks) only ``fast_text`` lets
+    the instruction reach the action."""
+    p = make_policy(tiny_clip_dir, fast_text=fast_text).eval()
+    with torch.no_grad():
+        for prm in p.fast_text.parameters() if fast_text else ():
+            prm.normal_(0.0, 0.5)  # an untrained zero-ish map would hide the dependence
+    _, data = fake_episode(p.streams, seconds=0.2)
+    fast = next(s for s in p.stages if s.name == "fast")
+    actions = []
+    for instruction in ("push the red block to the left", "pick up the blue cup"):
+        fi = inputs_from(data, {s: (0,) * fast.window(s) for s in fast.streams})
+        fi.instruction = [instruction]
+        fi.upstream["mid"] = None
+        fi.upstream_missing["mid"] = torch.tensor([True])
+        with torch.no_grad():
+            actions.append(p.stage_forward("fast", fi))
+    assert torch.equal(actions[0], actions[1]) != fast_text

@@ -166,6 +166,7 @@ class MResTPolicy(nn.Module):
         dims = {s: int(torch.tensor(self.streams[s].shape).prod()) for s in self.vector_streams}
         in_dim = sum(fast.window(s) * d for s, d in dims.items())
         self.vector_embed = VectorEmbed(in_dim, w)
+        self.fast_text = nn.Linear(backbone.text_dim, w) if cfg.fast_text else None
         self.vector_missing = nn.ParameterDict(
             {s: nn.Parameter(torch.zeros(d)) for s, d in dims.items()})
         # with keypoints the head also reads their world (x, y) as numbers: moving toward a
@@ -309,6 +310,8 @@ class MResTPolicy(nn.Module):
                 x = torch.where(miss.to(self.device)[..., None], self.vector_missing[s], x)
             parts.append(x.flatten(1))
         vec = self.vector_embed(torch.cat(parts, dim=1))            # (B, W)
+        if self.fast_text is not None:
+            vec = vec + self.fast_text(self.text_embedding(inputs.instruction))  # (B, W)
         bsz = vec.shape[0]
         if mid_out is None:
             mid_out = self.mid_missing.expand(bsz, -1, -1)
