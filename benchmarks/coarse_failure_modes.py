@@ -1,0 +1,152 @@
+"""Where a trained policy fails on MT-Coarse: rollouts with the simulator's privileged state.
+
+    python benchmarks/coarse_failure_modes.py --checkpoint RUN [--episodes-per-task 10]
+        [--tasks pick_place,pick_up,push] [--split train]
+
+Rolls out the policy exactly as ``mrest eval`` does (every stage at its own rate on the virtual
+clock, the scene drawn as the training data was, the same episode seeds), and reads the
+simulator's state beside it -- the policy never sees it. Per episode: whether it succeeded,
+the keypoint token's error on the named object over the first 30 control ticks (when the
+policy has keypoint tokens), and what the hand did: the first time the gripper command
+switched to close, how far the hand was then from the grasp point (horizontal, and height
+above it), how close it ever came, and how much it still moved over the last 50 ticks.
+Each episode gets one label:
+
+* ``success``;
+* ``closed_from_start``: the first command was already "close" and it never opened;
+* ``never_closed``: the gripper command never switched to close;
+* ``closed_off_target``: it closed more than 1 cm beside or 1.5 cm above the grasp point;
+* ``closed_on_target_but_failed``: it closed near the grasp point and still failed;
+* ``push_failed``: a failed push (its expert closes the gripper first, so the gripper says
+  nothing there).
+
+Prints JSON: the per-label counts per task, then every episode.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+import mrest.envs  # noqa: F401  (MUJOCO_GL before mujoco)
+from mrest.eval.checkpoint_io import document_task_config, read_checkpoint
+from mrest.eval.rollout import VirtualClockRunner, hold_action, new_samples, sim_time_ns
+from mrest.eval.seeds import episode_seed
+from mrest.eval.suite_io import make_env, recorded_appearance
+from mrest.train.checkpoint import load_policy
+
+XY_TOLERANCE_M = 0.01
+Z_TOLERANCE_M = 0.015
+EARLY_TICKS = 30
+LAST_TICKS = 50
+
+
+class KeypointTap:
+    """Keeps the world (x, y) the policy's keypoint head reads off the newest mid output."""
+
+    def __init__(self, policy: Any):
+        self.latest: np.ndarray | None = None
+        self.n = int(getattr(policy, "n_keypoints", 0))
+        if not self.n:
+            return
+        inner = policy.fast_raw
+
+        def fast_raw(inputs: Any, mid_out: Any, mid_missing: Any) -> torch.Tensor:
+            if mid_out is not None:
+                with torch.no_grad():
+                    kp = policy.keypoint_head(mid_out[:, 2:2 + self.n].to(policy.device))
+                self.latest = kp[0].cpu().numpy()  # (K, 2)
+            return inner(inputs, mid_out, mid_missing)
+
+        policy.fast_raw = fast_raw
+
+
+def run_episode(env: Any, policy: Any, tap: KeypointTap, seed: int) -> dict[str, Any]:
+    obs, _ = env.reset(seed=seed)
+    u = env.unwrapped
+    specs = dict(u.stream_specs)
+    runner = VirtualClockRunner(policy, specs, instruction=u.instruction)
+    policy.reset()
+    tap.latest = None
+    hand, grips, kp_err, close = [], [], [], None
+    done = False
+    while not done:
+        for s, t, x in new_samples(obs, specs):
+            runner.observe(s, t, x)
+        a = runner.step_until(sim_time_ns(env))
+        a = hold_action(env) if a is None else np.asarray(a, np.float32).reshape(-1)
+        ps = u.privileged_state()
+        off = ps["tcp"] - ps["grasp_point"]                     # (3,) hand - grasp point
+        g = float(a[3])
+        if close is None and grips and g > 0 >= grips[-1]:
+            close = {"tick": len(grips), "xy_m": float(np.linalg.norm(off[:2])),
+                     "above_m": float(off[2])}
+        if tap.latest is not None and len(kp_err) < EARLY_TICKS:
+            kp_err.append(float(np.linalg.norm(tap.latest[0] - ps["object_pos"][:2])))
+        hand.append((float(np.linalg.norm(off[:2])), float(np.linalg.norm(a[:3]))))
+        grips.append(g)
+        obs, _r, term, trunc, _ = env.step(a)
+        done = bool(term or trunc)
+    h = np.asarray(hand)
+    row = {"task": u.task, "seed": int(seed), "instruction": u.instruction,
+           "success": bool(u.is_success()), "ticks": len(grips),
+           "keypoint_object_error_m": float(np.median(kp_err)) if kp_err else None,
+           "first_close": close, "closest_xy_m": float(h[:, 0].min()),
+           "final_xy_m": float(h[-1, 0]),
+           "last_motion_m_per_tick": float(h[-LAST_TICKS:, 1].mean()),
+           "closed_share": float(np.mean(np.asarray(grips) > 0))}
+    row["label"] = label(row, grips)
+    return row
+
+
+def label(row: dict[str, Any], grips: list[float]) -> str:
+    if row["success"]:
+        return "success"
+    if row["task"] == "push":  # its expert closes the gripper first and pushes with it
+        return "push_failed"
+    if grips and all(g > 0 for g in grips):
+        return "closed_from_start"
+    c = row["first_close"]
+    if c is None:
+        return "never_closed"
+    if c["xy_m"] > XY_TOLERANCE_M or c["above_m"] > Z_TOLERANCE_M:
+        return "closed_off_target"
+    return "closed_on_target_but_failed"
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--checkpoint", required=True, help="run or checkpoint directory")
+    p.add_argument("--episodes-per-task", type=int, default=10)
+    p.add_argument("--tasks", default="pick_place,pick_up,push")
+    p.add_argument("--split", default="train")
+    p.add_argument("--seed", type=int, default=0, help="evaluation seed (as mrest eval --seed)")
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    policy = load_policy(args.checkpoint)
+    task_config = document_task_config(read_checkpoint(Path(args.checkpoint))[1])
+    env_kwargs = recorded_appearance("coarse", task_config)
+    tap = KeypointTap(policy)
+    rows = []
+    for task in args.tasks.split(","):
+        env = make_env("coarse", task, args.split, env_kwargs)
+        for i in range(args.episodes_per_task):
+            rows.append(run_episode(env, policy, tap, episode_seed(args.seed, task, i)))
+        env.close()
+    counts: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
+    for r in rows:
+        counts[r["task"]][r["label"]] += 1
+        counts["all"][r["label"]] += 1
+    print(json.dumps({"checkpoint": args.checkpoint, "split": args.split,
+                      "labels": {k: dict(v) for k, v in counts.items()}, "episodes": rows},
+                     indent=1))
+
+
+if __name__ == "__main__":
+    main()
