@@ -54,6 +54,9 @@ class PolicyConfig:
     """Dropout in the camera transformers."""
     ft_window: int = 1
     """Number of most recent force-torque samples the fast stage reads (paper: 1)."""
+    proprio_window: int = 1
+    """Number of most recent proprioception samples the fast stage reads (paper: 1); more
+    give the head the hand's recent motion (MT-Coarse's proprio has no velocity)."""
     head_hidden: int = 512
     """Hidden width of the action MLP."""
     head_layers: int = 2

@@ -59,3 +59,8 @@ def test_suite_stages_from_metadata_and_ft_window(dataset):
     td = TrainData(ds, w)
     b = td.make_batch(td.epoch_batches(0, 4, True, 0)[0], "third_person_rgb")
     assert b.fast.streams["force_torque"].shape[1:] == (4, 6)
+    w2 = with_ft_window(st, ds.streams, 1, proprio_k=3)  # the hand's recent motion
+    assert w2[-1].window("force_torque") == 1 and w2[-1].window("proprio") == 3
+    b2 = TrainData(ds, w2).make_batch(td.epoch_batches(0, 4, True, 0)[0], "third_person_rgb")
+    assert b2.fast.streams["proprio"].shape[1:] == (3, ds.streams["proprio"].shape[0])
+    assert with_ft_window(st, ds.streams, 1) is st

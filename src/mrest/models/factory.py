@@ -69,16 +69,19 @@ def suite_stages(suite: dict[str, Any], streams: dict[str, StreamSpec]) -> tuple
     return DEFAULT_STAGES
 
 
-def with_ft_window(stages: tuple[StageSpec, ...], streams: dict[str, StreamSpec], k: int
-                   ) -> tuple[StageSpec, ...]:
-    """Make the last stage read the last ``k`` samples of its force-torque stream(s)."""
-    if k <= 1:
-        return stages
+def with_ft_window(stages: tuple[StageSpec, ...], streams: dict[str, StreamSpec], k: int,
+                   proprio_k: int = 1) -> tuple[StageSpec, ...]:
+    """Make the last stage read the last ``k`` samples of its force-torque stream(s) and the
+    last ``proprio_k`` of its proprioception."""
+    want = {StreamKind.FORCE_TORQUE: k, StreamKind.PROPRIO: proprio_k}
     fast = stages[-1]
     hist = dict(fast.history)
     for s in fast.streams:
-        if streams[s].kind == StreamKind.FORCE_TORQUE:
-            hist[s] = k
+        n = want.get(streams[s].kind, 1)
+        if n > 1:
+            hist[s] = n
+    if hist == dict(fast.history):
+        return stages
     return (*stages[:-1], replace(fast, history=hist))
 
 
@@ -87,6 +90,7 @@ def build_policy(cfg: Config, streams: dict[str, StreamSpec], stages: tuple[Stag
     """The MResT policy for ``streams`` and ``stages`` (ft window from the config applied)."""
     if backbone is None:
         backbone, _ = build_vlm(cfg.vlm)
-    stages = with_ft_window(tuple(stages), streams, cfg.policy.ft_window)
+    stages = with_ft_window(tuple(stages), streams, cfg.policy.ft_window,
+                            cfg.policy.proprio_window)
     return MResTPolicy(cfg.policy, streams, stages, backbone, augment=cfg.augment,
                        finetune_vlm=cfg.vlm.finetune)
