@@ -17,3 +17,4 @@ def test_frozen_heap_freezes_then_unfreezes() -> None:
         del young
         assert gc.collect() >= 1
     assert gc.get_freeze_count() == 0
+

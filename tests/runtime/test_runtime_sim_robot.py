@@ -12,7 +12,7 @@ from staged_convnet import StagedConvNet
 
 from mrest.runtime.clock import WallClock
 from mrest.runtime.executor import Executor, ExecutorConfig
-from mrest.runtime.robots.sim import SimRobot, SimRobotConfig
+from mrest.runtime.robots.sim import DelayStats, SimRobot, SimRobotConfig
 from mrest.runtime.watchdog import WatchdogConfig
 
 torch.set_num_threads(1)
@@ -76,3 +76,12 @@ def test_normal_scheduling_when_asked() -> None:
         assert r.describe()["rt_priority_applied"] == {"simulation": False, "receiver": False}
     finally:
         r.stop()
+
+
+def test_delay_stats_bounded_window_whole_run_max_and_count() -> None:
+    d = DelayStats(window=4)
+    for ns in (9_000_000, 1_000_000, 1_000_000, 1_000_000, 1_000_000, 2_000_000):
+        d.add(ns)
+    s = d.summary_ms()
+    assert s["n"] == 6 and s["max"] == 9.0  # the early spike is kept in the maximum
+    assert s["p50"] == 1.0 and s["p99"] < 2.0 + 1e-9  # percentiles over the newest 4

@@ -75,6 +75,26 @@ class SimRobotConfig:
     """Extra ``CoarseConfig`` fields (camera sizes, split, tasks, ...)."""
 
 
+class DelayStats:
+    """Delivery delays of one stream: count and maximum over the whole run, percentiles over
+    the newest ``window`` samples (bounded memory for long runs: ~4 min of 250 Hz by default)."""
+
+    def __init__(self, window: int = 1 << 16):
+        self._ring = np.zeros(window, np.int64)
+        self.n = 0
+        self.max_ns = 0
+
+    def add(self, delay_ns: int) -> None:
+        self._ring[self.n % len(self._ring)] = delay_ns
+        self.n += 1
+        self.max_ns = max(self.max_ns, delay_ns)
+
+    def summary_ms(self) -> dict[str, float | int]:
+        a = self._ring[:min(self.n, len(self._ring))] / 1e6
+        return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
+                "max": self.max_ns / 1e6, "n": self.n}
+
+
 class SimRobot(Robot):
     """MT-Coarse in real time in a child process (see module docstring)."""
 
@@ -103,7 +123,7 @@ class SimRobot(Robot):
         self.late_slices = 0
         """Slices that started after their wall-clock time (the simulation fell behind)."""
         self._rt_applied = {"simulation": False, "receiver": False}
-        self._delivery_ns: dict[str, list[int]] = {}
+        self._delivery: dict[str, DelayStats] = {}
         self._clock: Clock | None = None
 
     @classmethod
@@ -170,7 +190,7 @@ class SimRobot(Robot):
         if self.config.rt_priority > 0:
             self._rt_applied["receiver"] = realtime_thread(self.config.rt_priority)
         now = self._clock.now_ns if self._clock is not None else time.monotonic_ns
-        delivery = self._delivery_ns
+        delivery = self._delivery
         while True:
             try:
                 msg = self._samples.recv()
@@ -181,7 +201,10 @@ class SimRobot(Robot):
                 t_arrival = now()
                 for name, t, sample in samples:
                     sink(name, t, sample)
-                    delivery.setdefault(name, []).append(t_arrival - t)
+                    stats = delivery.get(name)
+                    if stats is None:
+                        stats = delivery[name] = DelayStats()
+                    stats.add(t_arrival - t)
             elif msg[0] == "error":
                 self._errors.append(msg[1])
             elif msg[0] == "stopped":
@@ -231,13 +254,7 @@ class SimRobot(Robot):
     def describe(self) -> dict[str, Any]:
         """Timing settings, whether the OS granted them, and each stream's delivery delay
         (capture to arrival in the runtime's process, ms)."""
-        delays = {}
-        for name, d in list(self._delivery_ns.items()):
-            a = np.asarray(d, np.float64) / 1e6
-            if a.size:
-                delays[name] = {"p50": float(np.percentile(a, 50)),
-                                "p99": float(np.percentile(a, 99)), "max": float(a.max()),
-                                "n": int(a.size)}
+        delays = {name: d.summary_ms() for name, d in list(self._delivery.items()) if d.n}
         return {"kind": "sim", "physics_hz": self.config.physics_hz,
                 "step_hz": self.config.step_hz, "rt_priority": self.config.rt_priority,
                 "rt_priority_applied": dict(self._rt_applied), "slices": self.steps,
