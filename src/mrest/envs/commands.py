@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
-from typing import Any
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from mrest.data.collect import BurstConfig
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -46,7 +49,8 @@ def add_burst_arguments(p: argparse.ArgumentParser, rate_default: float = 0.0) -
                    help="how long a burst lasts (default: 0.2 s)")
 
 
-def bursts_from_args(args: argparse.Namespace) -> Any:
+def bursts_from_args(args: argparse.Namespace) -> BurstConfig:
+    """The ``--burst-*`` arguments as a checked :class:`BurstConfig`."""
     from mrest.cli import UserError
     from mrest.data.collect import BurstConfig
 
