@@ -36,7 +36,7 @@ import torch
 
 import mrest.envs  # noqa: F401  (MUJOCO_GL before mujoco)
 from mrest.eval.checkpoint_io import document_task_config, read_checkpoint
-from mrest.eval.rollout import VirtualClockRunner, hold_action, new_samples, sim_time_ns
+from mrest.eval.rollout import run_episode as rollout_episode
 from mrest.eval.seeds import episode_seed
 from mrest.eval.suite_io import make_env, recorded_appearance
 from mrest.train.checkpoint import load_policy
@@ -67,21 +67,17 @@ class KeypointTap:
         policy.fast_raw = fast_raw
 
 
-def run_episode(env: Any, policy: Any, tap: KeypointTap, seed: int) -> dict[str, Any]:
-    obs, _ = env.reset(seed=seed)
-    u = env.unwrapped
-    specs = dict(u.stream_specs)
-    runner = VirtualClockRunner(policy, specs, instruction=u.instruction)
-    policy.reset()
+def run_episode(env: Any, policy: Any, tap: KeypointTap, task: str, index: int, seed: int
+                ) -> dict[str, Any]:
+    """One ``mrest eval`` rollout, with the simulator's state read before every action."""
+    hand, grips, kp_err = [], [], []
+    close: dict[str, Any] | None = None
     tap.latest = None
-    hand, grips, kp_err, close = [], [], [], None
-    done = False
-    while not done:
-        for s, t, x in new_samples(obs, specs):
-            runner.observe(s, t, x)
-        a = runner.step_until(sim_time_ns(env))
-        a = hold_action(env) if a is None else np.asarray(a, np.float32).reshape(-1)
-        ps = u.privileged_state()
+
+    def on_action(env: Any, action: Any) -> None:
+        nonlocal close
+        a = np.asarray(action, np.float32).reshape(-1)
+        ps = env.unwrapped.privileged_state()
         off = ps["tcp"] - ps["grasp_point"]                     # (3,) hand - grasp point
         g = float(a[3])
         if close is None and grips and g > 0 >= grips[-1]:
@@ -91,11 +87,11 @@ def run_episode(env: Any, policy: Any, tap: KeypointTap, seed: int) -> dict[str,
             kp_err.append(float(np.linalg.norm(tap.latest[0] - ps["object_pos"][:2])))
         hand.append((float(np.linalg.norm(off[:2])), float(np.linalg.norm(a[:3]))))
         grips.append(g)
-        obs, _r, term, trunc, _ = env.step(a)
-        done = bool(term or trunc)
+
+    result, _ = rollout_episode(env, policy, task, index, seed, on_action=on_action)
     h = np.asarray(hand)
-    row = {"task": u.task, "seed": int(seed), "instruction": u.instruction,
-           "success": bool(u.is_success()), "ticks": len(grips),
+    row = {"task": task, "seed": int(seed), "instruction": result.instruction,
+           "success": result.success, "ticks": len(grips),
            "keypoint_object_error_m": float(np.median(kp_err)) if kp_err else None,
            "first_close": close, "closest_xy_m": float(h[:, 0].min()),
            "final_xy_m": float(h[-1, 0]),
@@ -137,7 +133,7 @@ def main() -> None:
     for task in args.tasks.split(","):
         env = make_env("coarse", task, args.split, env_kwargs)
         for i in range(args.episodes_per_task):
-            rows.append(run_episode(env, policy, tap, episode_seed(args.seed, task, i)))
+            rows.append(run_episode(env, policy, tap, task, i, episode_seed(args.seed, task, i)))
         env.close()
     counts: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
     for r in rows:

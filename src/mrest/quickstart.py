@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mrest.data.collect import BurstConfig
 from mrest.envs.commands import add_burst_arguments, bursts_from_args
 
 
@@ -32,12 +33,8 @@ class QuickstartConfig:
     for the same training steps found the named object better (150 -> 450 halved the error)."""
     action_noise: float = 0.2
     """DART noise injection while collecting (fraction of the action bound; 0 = off)."""
-    burst_rate_hz: float = 0.0
-    """Perturbation bursts per second while the expert approaches (``BurstConfig``; 0 = off)."""
-    burst_distance_m: float = 0.015
-    """How far a burst moves the hand (m)."""
-    burst_s: float = 0.2
-    """How long a burst lasts (s)."""
+    bursts: BurstConfig = field(default_factory=BurstConfig)
+    """Perturbation bursts while collecting (off by default; ``BurstConfig``)."""
     workers: int = 2
     """Worker processes for collection and evaluation."""
     seed: int = 0
@@ -73,7 +70,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=d.workers, help="worker processes")
     p.add_argument("--action-noise", type=float, default=d.action_noise,
                    help="DART noise injection while collecting (see mrest collect)")
-    add_burst_arguments(p, d.burst_rate_hz)
+    add_burst_arguments(p, d.bursts.rate_hz)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--preset", default=d.preset, choices=("cpu", "paper"))
     p.add_argument("--epochs", type=int, default=d.epochs,
@@ -93,11 +90,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     heldout = None if str(args.heldout_split).lower() == "none" else args.heldout_split
-    bursts = bursts_from_args(args)
     cfg = QuickstartConfig(out=args.out, episodes=args.episodes, workers=args.workers,
                            action_noise=args.action_noise,
-                           burst_rate_hz=bursts.rate_hz, burst_distance_m=bursts.distance_m,
-                           burst_s=bursts.duration_s,
+                           bursts=bursts_from_args(args),
                            seed=args.seed, preset=args.preset,
                            epochs=args.epochs or None, target_token=not args.no_target_token,
                            eval_episodes_per_task=args.eval_episodes_per_task,
@@ -186,7 +181,7 @@ def step_vlm(cfg: QuickstartConfig) -> dict[str, Any]:
 
 
 def step_collect(cfg: QuickstartConfig, data_dir: Path) -> dict[str, Any]:
-    from mrest.data.collect import BurstConfig, CollectConfig, collect
+    from mrest.data.collect import CollectConfig, collect
     from mrest.data.store import Dataset
 
     if data_dir.exists():
@@ -201,8 +196,7 @@ def step_collect(cfg: QuickstartConfig, data_dir: Path) -> dict[str, Any]:
     res = collect(CollectConfig(suite="coarse", episodes=cfg.episodes - have, out=str(data_dir),
                                 split="train", workers=cfg.workers, seed=cfg.seed,
                                 action_noise=cfg.action_noise,
-                                bursts=BurstConfig(cfg.burst_rate_hz, cfg.burst_distance_m,
-                                                   cfg.burst_s)))
+                                bursts=cfg.bursts))
     ds = Dataset.open(data_dir)
     return {"path": str(data_dir), "episodes": len(ds.episodes), "reused": False,
             "expert_success_rate": res["expert_success_rate"], "attempts": res["attempts"]}

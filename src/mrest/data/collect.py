@@ -25,6 +25,33 @@ import numpy as np
 
 
 @dataclass(frozen=True)
+class BurstConfig:
+    """Perturbation bursts while collecting: for ``duration_s`` the env executes a straight
+    random motion of ``distance_m`` instead of the expert's motion, while the recorded action
+    stays the expert's clean one; then the expert brings the hand back. Per-tick noise
+    (``action_noise``) barely moves the hand off its path with an expert that servos its own
+    commanded target (it undoes each tick's noise on the next), so demonstrations never show
+    the centimetre-scale corrections a policy needs once it arrives beside the object; a burst
+    puts the hand there. Bursts only start where the expert says it may be perturbed
+    (``expert.perturbable``, e.g. while approaching, not while holding an object)."""
+
+    rate_hz: float = 0.0
+    """Expected bursts per second of perturbable time (0 = off)."""
+    distance_m: float = 0.015
+    """How far a burst moves the commanded target (m)."""
+    duration_s: float = 0.2
+    """How long a burst lasts (s)."""
+    vertical: float = 0.5
+    """Vertical share of a burst's direction (0 = horizontal only)."""
+
+    def __post_init__(self) -> None:
+        if self.rate_hz < 0 or self.distance_m < 0 or self.duration_s <= 0:
+            raise ValueError(f"burst rate and distance must be >= 0 and its duration > 0, got "
+                             f"rate_hz={self.rate_hz}, distance_m={self.distance_m}, "
+                             f"duration_s={self.duration_s}")
+
+
+@dataclass(frozen=True)
 class CollectConfig:
     """What ``mrest collect`` records."""
 
@@ -50,29 +77,8 @@ class CollectConfig:
     """DART-style noise injection: the executed motion is the expert's plus Gaussian noise of
     this std (as a fraction of the action bound per axis); the *recorded* action stays the
     expert's clean one, so demonstrations show how to recover from small drifts (0 = off)."""
-    bursts: BurstConfig = field(default_factory=lambda: BurstConfig())
+    bursts: BurstConfig = field(default_factory=BurstConfig)
     """Perturbation bursts (DART-style, off by default): see :class:`BurstConfig`."""
-
-
-@dataclass(frozen=True)
-class BurstConfig:
-    """Perturbation bursts while collecting: for ``duration_s`` the env executes a straight
-    random motion of ``distance_m`` instead of the expert's motion, while the recorded action
-    stays the expert's clean one; then the expert brings the hand back. Per-tick noise
-    (``action_noise``) barely moves the hand off its path with an expert that servos its own
-    commanded target (it undoes each tick's noise on the next), so demonstrations never show
-    the centimetre-scale corrections a policy needs once it arrives beside the object; a burst
-    puts the hand there. Bursts only start where the expert says it may be perturbed
-    (``expert.perturbable``, e.g. while approaching, not while holding an object)."""
-
-    rate_hz: float = 0.0
-    """Expected bursts per second of perturbable time (0 = off)."""
-    distance_m: float = 0.015
-    """How far a burst moves the commanded target (m)."""
-    duration_s: float = 0.2
-    """How long a burst lasts (s)."""
-    vertical: float = 0.5
-    """Vertical share of a burst's direction (0 = horizontal only)."""
 
 
 @dataclass
@@ -163,8 +169,6 @@ class _Bursts:
     """Replaces the expert's motion by a straight random one during bursts (BurstConfig)."""
 
     def __init__(self, env: Any, seed: int, cfg: BurstConfig):
-        if cfg.rate_hz < 0 or cfg.distance_m < 0 or cfg.duration_s <= 0:
-            raise ValueError(f"burst rate and distance must be >= 0 and duration > 0: {cfg}")
         self.cfg = cfg
         hz = float(env.control_hz)
         self.ticks = max(1, round(cfg.duration_s * hz))

@@ -54,10 +54,11 @@ def bursts_from_args(args: argparse.Namespace) -> BurstConfig:
     from mrest.cli import UserError
     from mrest.data.collect import BurstConfig
 
-    if args.burst_rate < 0 or args.burst_distance < 0 or args.burst_seconds <= 0:
-        raise UserError("--burst-rate and --burst-distance must be >= 0, --burst-seconds > 0")
-    return BurstConfig(rate_hz=args.burst_rate, distance_m=args.burst_distance,
-                       duration_s=args.burst_seconds)
+    try:
+        return BurstConfig(rate_hz=args.burst_rate, distance_m=args.burst_distance,
+                           duration_s=args.burst_seconds)
+    except ValueError as e:
+        raise UserError(f"--burst-rate / --burst-distance / --burst-seconds: {e}") from e
 
 
 def run(args: argparse.Namespace) -> int:

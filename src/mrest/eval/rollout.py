@@ -9,7 +9,7 @@ the latency-aware setting) the environment gets its neutral "hold" action.
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -98,10 +98,13 @@ def hold_action(env: Any) -> np.ndarray:
 
 def run_episode(env: Any, policy: StagedPolicy, task: str, index: int, seed: int,
                 latency_s: LatencySetting = None, max_steps: int | None = None,
-                record_trace: bool = False, trace_streams: tuple[str, ...] = ()
+                record_trace: bool = False, trace_streams: tuple[str, ...] = (),
+                on_action: Callable[[Any, Any], None] | None = None
                 ) -> tuple[EpisodeResult, EpisodeTrace | None]:
     """Roll out one episode; return its result and, with ``record_trace``, every tick record
-    plus the samples of ``trace_streams`` (for videos and timelines)."""
+    plus the samples of ``trace_streams`` (for videos and timelines). ``on_action(env,
+    action)`` is called before each action is applied (diagnostics that read the simulator
+    beside the policy)."""
     obs, _info = env.reset(seed=int(seed))
     u = env.unwrapped
     specs: dict[str, StreamSpec] = dict(u.stream_specs)
@@ -114,6 +117,8 @@ def run_episode(env: Any, policy: StagedPolicy, task: str, index: int, seed: int
         action = runner.step_until(sim_time_ns(env))
         if action is None:
             action = hold_action(env)
+        if on_action is not None:
+            on_action(env, action)
         obs, _r, terminated, truncated, _info = env.step(action)
         steps += 1
         done = bool(terminated or truncated)

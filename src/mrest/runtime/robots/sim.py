@@ -36,7 +36,6 @@ and lead limit), so limits live in one place. :meth:`hold` freezes the target at
 from __future__ import annotations
 
 import contextlib
-import gc
 import multiprocessing as mp
 import os
 import threading
@@ -49,7 +48,7 @@ import numpy as np
 
 from mrest.runtime.clock import Clock, WallClock, sleep_until_monotonic
 from mrest.runtime.robots.base import Command, Robot, SampleSink
-from mrest.runtime.scheduling import realtime_thread
+from mrest.runtime.scheduling import frozen_heap, realtime_thread
 from mrest.streams import StreamSpec
 
 
@@ -124,7 +123,6 @@ class SimRobot(Robot):
         """Slices that started after their wall-clock time (the simulation fell behind)."""
         self._rt_applied = {"simulation": False, "receiver": False}
         self._delivery: dict[str, DelayStats] = {}
-        self._clock: Clock | None = None
 
     @classmethod
     def for_policy(cls, policy: Any, suite: Mapping[str, Any] | None = None, seed: int = 0,
@@ -180,16 +178,15 @@ class SimRobot(Robot):
         self.prepare()
         if self._errors:
             return
-        self._clock = clock
         self._send(("go", clock.origin_ns))
-        self._receiver = threading.Thread(target=self._receive, args=(sink,),
+        self._receiver = threading.Thread(target=self._receive, args=(sink, clock),
                                           name="sim-receiver", daemon=True)
         self._receiver.start()
 
-    def _receive(self, sink: SampleSink) -> None:
+    def _receive(self, sink: SampleSink, clock: Clock) -> None:
         if self.config.rt_priority > 0:
             self._rt_applied["receiver"] = realtime_thread(self.config.rt_priority)
-        now = self._clock.now_ns if self._clock is not None else time.monotonic_ns
+        now = clock.now_ns
         delivery = self._delivery
         while True:
             try:
@@ -290,14 +287,13 @@ def _simulation_main(env_config: Any, seed: int, out: Any, commands: Any,
         env = CoarseEnv(config=env_config)
         obs, info = env.reset(seed=seed)
         sim = env.sim
-        gc.collect()
-        gc.freeze()  # the scene, MuJoCo and numpy live for the whole run (see module doc)
-        rt = realtime_thread(rt_priority) if rt_priority > 0 else False
-        out.send(("prepared", info["instruction"], sim.target.copy(), _tcp(sim), rt))
-        msg = commands.recv()
-        if msg[0] != "go":
-            return
-        _run_slices(env, obs, origin_ns=int(msg[1]), out=out, commands=commands)
+        with frozen_heap():  # the scene, MuJoCo and numpy live for the whole run (module doc)
+            rt = realtime_thread(rt_priority) if rt_priority > 0 else False
+            out.send(("prepared", info["instruction"], sim.target.copy(), _tcp(sim), rt))
+            msg = commands.recv()
+            if msg[0] != "go":
+                return
+            _run_slices(env, obs, origin_ns=int(msg[1]), out=out, commands=commands)
     except Exception as e:  # reported to the runtime, whose watchdog trips on it
         with contextlib.suppress(BrokenPipeError, OSError):
             out.send(("error", f"simulation raised {type(e).__name__}: {e}"))
@@ -342,7 +338,7 @@ def _run_slices(env: Any, obs: dict, origin_ns: int, out: Any, commands: Any) ->
         obs, *_ = env.step(action)
         steps += 1
         samples = _samples(obs, offset)
-        if samples:  # most 1 ms slices capture nothing (force-torque is 250 Hz)
+        if samples:  # about half the 2 ms slices capture nothing (force-torque is 250 Hz)
             out.send(("slice", samples, sim.target.copy(), _tcp(sim), steps, late))
 
 
