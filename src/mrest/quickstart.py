@@ -229,13 +229,16 @@ def step_eval(cfg: QuickstartConfig, checkpoint: str, split: str, episodes_per_t
               out_dir: Path, video: bool) -> dict[str, Any]:
     from mrest.eval.evaluate import evaluate
 
-    _say(f"step 3/4 eval: {split} split, {episodes_per_task} rollouts per task, stages at "
-         f"their own rates on the virtual clock -> {out_dir}")
+    _say(f"step 3/4 eval: {split} split, {episodes_per_task} rollouts per task on test "
+         f"episode seeds, stages at their own rates on the virtual clock -> {out_dir}")
+    # the quickstart reports: test seeds (validation seeds are for choosing between variants)
     res = evaluate(checkpoint, "coarse", split=split, episodes_per_task=episodes_per_task,
                    workers=cfg.workers, seed=cfg.seed, out_dir=out_dir, progress=True,
-                   video_episodes=(0,) if video else ())
+                   video_episodes=(0,) if video else (), seed_set="test")
     doc = json.loads(Path(res.json_path).read_text())
     return {"split": split, "success_mean": doc["success_mean"], "per_task": doc["per_task"],
+            "successes": doc["successes"], "episodes": doc["episodes_total"],
+            "interval95": doc["success_interval95"],
             "json": str(res.json_path), "markdown": str(res.md_path),
             "videos": [str(v) for v in res.videos]}
 
@@ -250,6 +253,8 @@ def step_report(out: Path) -> dict[str, Any]:
 
 
 def print_summary(s: dict[str, Any]) -> None:
+    from mrest.eval.stats import format_rate
+
     t = s["timings_s"]
     vlm = s["vlm"]
     rows = [
@@ -260,8 +265,9 @@ def print_summary(s: dict[str, Any]) -> None:
         ("tensorboard", f"{s['train']['run_dir']}"),
     ]
     for split, e in s["eval"].items():
-        rows.append((f"success ({split})", f"{100 * e['success_mean']:.1f}%  {e['json']}"))
-        rows.extend((f"  {task}", f"{100 * v['success']:.1f}% ({v['episodes']} episodes)")
+        rows.append((f"success ({split}, test seeds)",
+                     f"{format_rate(e['successes'], e['episodes'])}  {e['json']}"))
+        rows.extend((f"  {task}", format_rate(v["successes"], v["episodes"]))
                     for task, v in e["per_task"].items())
         rows.extend(("  video", v) for v in e["videos"])
     rows += [(f"report {k}", v) for k, v in s["report"].items()]

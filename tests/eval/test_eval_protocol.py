@@ -12,7 +12,7 @@ from mrest.eval.protocol import TrainingEvalConfig, TrainingEvalProtocol
 
 
 def test_evaluates_every_n_epochs_and_summarises_the_best_k(tmp_path):
-    cfg = TrainingEvalConfig(every_epochs=2, episodes_per_task=2, best_k=2)
+    cfg = TrainingEvalConfig(every_epochs=2, episodes_per_task=4, best_k=2)
     protocol = TrainingEvalProtocol(SUITE, cfg, out_dir=tmp_path)
     policy = make_policy().train()
     ran = []

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from mrest.eval.seeds import SEED_SETS
+
 
 def _int_list(text: str) -> list[int]:
     try:
@@ -27,6 +29,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="parallel rollout processes (same numbers as one worker)")
     p.add_argument("--out", required=True, help="output directory for eval.json and eval.md")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed (episode seeds)")
+    p.add_argument("--seeds", dest="seed_set", default="validation", choices=SEED_SETS,
+                   help="episode seed range: 'validation' to choose between variants, 'test' "
+                        "to report (disjoint; default %(default)s)")
     p.add_argument("--latency-ms", nargs="+", default=[], metavar="STAGE=MS",
                    help="latency-aware setting: per-stage output latency, e.g. slow=120 mid=8")
     p.add_argument("--latency-profile", default=None, metavar="METRICS_JSON",
@@ -43,15 +48,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from mrest.eval.evaluate import evaluate
     from mrest.eval.latency import resolve_latency
+    from mrest.eval.stats import format_rate
 
     latency = resolve_latency(args.latency_ms, args.latency_profile)
     result = evaluate(args.checkpoint, args.suite, args.split, args.episodes_per_task,
                       args.workers, args.seed, args.out, progress=not args.no_progress,
                       latency=latency, video_episodes=args.video_episodes, tasks=args.tasks,
-                      max_steps=args.max_steps)
+                      max_steps=args.max_steps, seed_set=args.seed_set)
     for task, t in result.per_task.items():
-        print(f"  {task:<32} {100 * t['success']:5.1f}%  ({t['successes']}/{t['episodes']})")
-    print(f"mean success {100 * result.success_mean:.1f}% on {args.suite}/{args.split}; "
+        print(f"  {task:<32} {format_rate(t['successes'], t['episodes'])}")
+    print(f"mean success {format_rate(result.successes, len(result.episodes))} "
+          f"(Wilson 95%) on {args.suite}/{args.split}, {args.seed_set} seeds; "
           f"wrote {result.json_path} and {result.md_path}")
     for v in result.videos:
         print(f"video {v}")

@@ -28,7 +28,8 @@ from mrest.eval.policy_source import (
     load_policy,
 )
 from mrest.eval.rollout import EpisodeResult
-from mrest.eval.seeds import EpisodeJob, plan_episodes
+from mrest.eval.seeds import SEED_SETS, EpisodeJob, plan_episodes
+from mrest.eval.stats import wilson_interval
 from mrest.eval.suite_io import (
     check_streams,
     make_env,
@@ -64,6 +65,8 @@ class EvalResult:
     """Free-form labels (e.g. ``protocol_epoch``), not part of the config identity."""
     timelines: list[dict[str, Any]] = field(default_factory=list)
     """Stage timelines (``Timeline.to_dict``) of the first episode, written to timeline.json."""
+    seed_set: str = "validation"
+    """Which named range of episode seeds was used (``mrest.eval.seeds.SEED_SETS``)."""
 
     @property
     def per_task(self) -> dict[str, dict[str, Any]]:
@@ -75,7 +78,18 @@ class EvalResult:
             t["episodes"] += 1
         for t in out.values():
             t["success"] = t["successes"] / t["episodes"]
+            t["interval95"] = list(wilson_interval(t["successes"], t["episodes"]))
         return out
+
+    @property
+    def successes(self) -> int:
+        return sum(int(ep.success) for ep in self.episodes)
+
+    @property
+    def success_interval(self) -> tuple[float, float]:
+        """Wilson 95% interval of the pooled success over every episode (every task has the
+        same number of episodes, so the pooled rate is the mean over tasks)."""
+        return wilson_interval(self.successes, len(self.episodes))
 
     @property
     def success_mean(self) -> float:
@@ -90,7 +104,11 @@ class EvalResult:
             "split": self.split,
             "seed": self.seed,
             "episodes_per_task": self.episodes_per_task,
+            "seed_set": self.seed_set,
             "success_mean": self.success_mean,
+            "successes": self.successes,
+            "episodes_total": len(self.episodes),
+            "success_interval95": list(self.success_interval),
             "per_task": self.per_task,
             "episodes": [e.to_dict() for e in self.episodes],
             "checkpoint": self.checkpoint.to_dict(),
@@ -108,26 +126,30 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
              out_dir: str | Path | None = None, progress: bool = True,
              latency: LatencySetting | None = None, video_episodes: Sequence[int] = (),
              tasks: Sequence[str] | None = None, max_steps: int | None = None,
-             env_kwargs: dict[str, Any] | None = None, tags: dict[str, Any] | None = None
-             ) -> EvalResult:
+             env_kwargs: dict[str, Any] | None = None, tags: dict[str, Any] | None = None,
+             seed_set: str = "validation") -> EvalResult:
     """Roll out ``episodes_per_task`` episodes of every task of ``suite`` on ``split``.
 
     ``checkpoint`` is a checkpoint path, a picklable policy factory, or a live policy (one
     worker). ``video_episodes`` are positions in the episode list (task-major). ``tasks``
     restricts the task list; ``max_steps`` caps episode length (quick checks). ``tags`` are
     stored as they are (the training protocol tags its evaluations with the epoch).
+    ``seed_set`` picks the episode seeds: ``validation`` to choose between variants, ``test``
+    to report (disjoint; :mod:`mrest.eval.seeds`).
     """
     latency = latency or LatencySetting()
     if episodes_per_task < 1:
         raise UserError(f"--episodes-per-task must be >= 1, got {episodes_per_task}")
     if workers < 1:
         raise UserError(f"--workers must be >= 1, got {workers}")
+    if seed_set not in SEED_SETS:
+        raise UserError(f"--seeds {seed_set!r}: choose from {list(SEED_SETS)}")
     task_list = _select_tasks(suite_tasks(suite, split), tasks, suite)
     policy, ident = _prepare_policy(checkpoint, suite, workers)
     env_kwargs = {**recorded_appearance(suite, _trained_task_config(checkpoint, policy)),
                   **dict(env_kwargs or {})}
     _check_compatible(ident, suite, task_list[0], split, env_kwargs, latency)
-    jobs = plan_episodes(task_list, episodes_per_task, seed)
+    jobs = plan_episodes(task_list, episodes_per_task, seed, seed_set)
     out = Path(out_dir) if out_dir is not None else None
     bad_video = [i for i in video_episodes if not 0 <= i < len(jobs)]
     if bad_video:
@@ -138,6 +160,7 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
                       max_steps=max_steps, env_kwargs=dict(env_kwargs or {}),
                       suite_info=suite_info(suite))
     config = {"suite": suite, "split": split, "tasks": task_list, "seed": seed,
+              "seed_set": seed_set,
               "episodes_per_task": episodes_per_task, "max_steps": max_steps,
               "env_kwargs": spec.env_kwargs, "latency": latency.to_dict()}
     if out is not None:
@@ -149,7 +172,7 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
     result = EvalResult(suite, split, seed, episodes_per_task, [r for r, _ in outputs], ident,
                         latency, config, time.perf_counter() - t0, workers,
                         timelines=[tl for _, tl in outputs if tl is not None],
-                        tags=dict(tags or {}))
+                        tags=dict(tags or {}), seed_set=seed_set)
     if spec.video_dir:
         from mrest.eval.workers import video_path
 

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from mrest.cli import UserError
+from mrest.eval.stats import format_rate, wilson_interval
 from mrest.eval.suite_io import SPLITS
 from mrest.eval.timeline import Timeline, draw_timeline
 
@@ -33,6 +34,10 @@ class EvalRecord:
     success_mean: float
     episodes: int
     mtime: float
+    successes: int = 0
+    """Successful episodes (with ``episodes``: the count behind the interval)."""
+    seed_set: str = "validation"
+    """Episode seed range the evaluation used."""
 
     @property
     def key(self) -> tuple[str, int | None, str, str]:
@@ -45,6 +50,15 @@ class Cell:
 
     values: list[float] = field(default_factory=list)
     seeds: list[int | None] = field(default_factory=list)
+    successes: int = 0
+    """Successful episodes pooled over seeds."""
+    episodes: int = 0
+    """Episodes pooled over seeds."""
+
+    @property
+    def interval95(self) -> tuple[float, float]:
+        """Wilson 95% interval of the pooled rate (episodes only; seed spread is ``std``)."""
+        return wilson_interval(self.successes, self.episodes)
 
     @property
     def mean(self) -> float:
@@ -58,7 +72,8 @@ class Cell:
     def to_dict(self) -> dict[str, Any]:
         return {"mean": self.mean, "std": self.std, "min": min(self.values),
                 "max": max(self.values), "n_seeds": len(self.values), "values": self.values,
-                "seeds": self.seeds}
+                "seeds": self.seeds, "successes": self.successes, "episodes": self.episodes,
+                "interval95": list(self.interval95)}
 
 
 def method_label(d: dict[str, Any]) -> str:
@@ -92,7 +107,9 @@ def load_records(files: Sequence[Path]) -> tuple[list[EvalRecord], list[str]]:
             continue
         seed = d["checkpoint"].get("train_seed")
         rec = EvalRecord(f, method_label(d), seed, d["suite"], d["split"],
-                         float(d["success_mean"]), len(d["episodes"]), f.stat().st_mtime)
+                         float(d["success_mean"]), len(d["episodes"]), f.stat().st_mtime,
+                         sum(int(e["success"]) for e in d["episodes"]),
+                         d.get("seed_set", "validation"))
         old = newest.get(rec.key)
         if old is not None:
             keep, drop = (rec, old) if rec.mtime >= old.mtime else (old, rec)
@@ -111,6 +128,8 @@ def table(records: Sequence[EvalRecord]) -> tuple[dict[tuple[str, str, str], Cel
         c = cells.setdefault((r.method, r.suite, r.split), Cell())
         c.values.append(r.success_mean)
         c.seeds.append(r.seed)
+        c.successes += r.successes
+        c.episodes += r.episodes
     methods = sorted({m for m, _, _ in cells})
     order = {s: i for i, s in enumerate(SPLITS)}
     cols = sorted({(s, sp) for _, s, sp in cells}, key=lambda c: (c[0], order.get(c[1], 99)))
@@ -120,25 +139,28 @@ def table(records: Sequence[EvalRecord]) -> tuple[dict[tuple[str, str, str], Cel
 def _fmt(c: Cell | None) -> str:
     if c is None:
         return "-"
+    lo, hi = c.interval95
+    text = f"{100 * c.mean:.1f} [{100 * lo:.1f}, {100 * hi:.1f}]"
     if len(c.values) == 1:
-        return f"{100 * c.mean:.1f}"
-    return f"{100 * c.mean:.1f} ± {100 * c.std:.1f} (n={len(c.values)})"
+        return text
+    return f"{text} ± {100 * c.std:.1f} (n={len(c.values)})"
 
 
 def markdown(records: Sequence[EvalRecord], notes: Sequence[str], plots: Sequence[Path]) -> str:
     cells, methods, cols = table(records)
     lines = ["# mrest report", "",
-             "Success rate (%) per method, suite and split: mean ± std over training seeds.", "",
+             "Success rate (%) per method, suite and split: mean [Wilson 95% interval of the "
+             "episodes pooled over seeds] ± std over training seeds.", "",
              "| method | " + " | ".join(f"{s}: {sp}" for s, sp in cols) + " |",
              "|---|" + "---:|" * len(cols)]
     for m in methods:
         lines.append(f"| {m} | " + " | ".join(_fmt(cells.get((m, s, sp))) for s, sp in cols)
                      + " |")
-    lines += ["", "## Evaluations", "", "| file | method | seed | suite | split | success | "
-              "episodes |", "|---|---|---:|---|---|---:|---:|"]
+    lines += ["", "## Evaluations", "", "| file | method | seed | suite | split | episode seeds "
+              "| success [95% interval] (count) |", "|---|---|---:|---|---|---|---:|"]
     for r in sorted(records, key=lambda r: (r.method, r.suite, r.split, str(r.seed))):
         lines.append(f"| `{r.path}` | {r.method} | {r.seed} | {r.suite} | {r.split} | "
-                     f"{100 * r.success_mean:.1f} | {r.episodes} |")
+                     f"{r.seed_set} | {format_rate(r.successes, r.episodes)} |")
     if plots:
         lines += ["", "## Plots", ""] + [f"![{p.stem}]({p.name})" for p in plots]
     if notes:

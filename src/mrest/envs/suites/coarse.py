@@ -7,8 +7,9 @@ Streams (names are a fixed contract; see :mod:`mrest.envs.base` for the observat
 ``wrist_rgb``          (h, w, 3)   uint8 camera on the hand, 30 Hz (cpu preset 64x64)
 ``force_torque``       (6,)        float32 wrist wrench [Fx Fy Fz N, Tx Ty Tz Nm] in the sensor
                                    frame, hand weight compensated (about 0 in free space), 250 Hz
-``proprio``            (4,)        float32 [TCP x, y, z (m, robot base frame), gripper width
-                                   (m, 0..0.08)], 250 Hz
+``proprio``            (7,)        float32 [TCP x, y, z (m, robot base frame), gripper width
+                                   (m, 0..0.08), lead dx, dy, dz (m): the commanded TCP target
+                                   minus the measured TCP], 250 Hz
 ``action``             (4,)        float32 [dx, dy, dz, grip], 75 Hz (recorded at tick times)
 =====================  ==========  ======================================================
 
@@ -39,6 +40,7 @@ import numpy as np
 from mrest.envs.base import MultiRateEnv, action_stream_spec
 from mrest.envs.objects import SPLITS
 from mrest.envs.robot.osc import OSCConfig
+from mrest.envs.suites.coarse_sim import PROPRIO_DIM
 from mrest.envs.suites.coarse_tasks import (
     PICK_UP_HEIGHT,
     TASKS,
@@ -141,7 +143,8 @@ def sensor_specs(cfg: CoarseConfig) -> dict[str, StreamSpec]:
                                 cfg.camera_hz),
         "force_torque": StreamSpec("force_torque", StreamKind.FORCE_TORQUE, (6,), "float32",
                                    cfg.force_torque_hz),
-        "proprio": StreamSpec("proprio", StreamKind.PROPRIO, (4,), "float32", cfg.proprio_hz),
+        "proprio": StreamSpec("proprio", StreamKind.PROPRIO, (PROPRIO_DIM,), "float32",
+                              cfg.proprio_hz),
     }
 
 
@@ -149,7 +152,7 @@ class CoarseEnv(MultiRateEnv):
     """The MT-Coarse Gymnasium environment (see the module docstring)."""
 
     suite_name = "coarse"
-    suite_version = "0.1"
+    suite_version = "0.2"  # 0.2: proprio carries the commanded-target lead
     default_env_id = "mrest/Coarse-v0"
     appearance_keys = ("robot_visual", "low_poly")
 

@@ -24,6 +24,9 @@ if TYPE_CHECKING:
     from mrest.envs.suites.coarse_tasks import CoarseEpisode
 
 
+PROPRIO_DIM = 7
+"""[TCP x, y, z, gripper width, commanded-target lead dx, dy, dz] (see ``CoarseSim._proprio``)."""
+
 # The wrist camera never sees the arm's links; only it can see the floor (see scene.py).
 _CAMERA_GROUPS = {"skip_groups": {"wrist": (ARM_VISUAL_GROUP,)},
                   "show_groups": {"wrist": (WRIST_ONLY_GROUP,)}}
@@ -117,9 +120,14 @@ class CoarseSim:
         return self._readers[stream]()
 
     def _proprio(self) -> np.ndarray:
-        out = np.empty(4, np.float32)
+        out = np.empty(PROPRIO_DIM, np.float32)
         out[:3] = self._tcp_pos
         out[3] = self._finger_len[0] + self._finger_len[1]
+        # The controller's own setpoint, as the hand's lead over the measured TCP: what the
+        # robot was last told (a Franka reports it as O_T_EE_c). Actions move the setpoint, not
+        # the hand, and the soft controller lets the hand trail it by centimetres; without
+        # this a policy cannot tell "the setpoint is already there, wait" from "move on".
+        np.subtract(self.target, self._tcp_pos, out=out[4:7], casting="unsafe")
         return out
 
     def target_touching_pads(self) -> tuple[bool, bool]:
