@@ -14,9 +14,12 @@ import math
 import sys
 from collections.abc import Callable, Sequence
 
+from mrest.errors import UserError  # re-exported: ``from mrest.cli import UserError``
+
 COMMANDS: dict[str, str] = {
     "train": "mrest.train.cli",
     "quickstart": "mrest.quickstart",
+    "variant": "mrest.variant",
     "pretrain-vlm": "mrest.pretrain.cli",
     "data": "mrest.data.commands",
     "eval": "mrest.eval.commands",
@@ -26,10 +29,6 @@ COMMANDS: dict[str, str] = {
     "collect": "mrest.envs.commands",
     "replay": "mrest.envs.replay",
 }
-
-
-class UserError(Exception):
-    """An error caused by bad input; printed without a traceback, exit code 2."""
 
 
 def parse_stage_values(items: Sequence[str], flag: str, expected: str,

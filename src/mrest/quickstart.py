@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import shutil
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -109,26 +108,51 @@ def _say(msg: str) -> None:
 
 
 def _validate(cfg: QuickstartConfig) -> None:
-    from mrest.cli import UserError
+    """Every argument and the training config, before anything is deleted or computed."""
+    import math
+
+    from mrest.configs import apply_overrides, preset
+    from mrest.envs.suites import get_suite
+    from mrest.errors import UserError
+    from mrest.outputs import check_output_dir
 
     for name in ("episodes", "workers", "eval_episodes_per_task", "heldout_episodes_per_task"):
         if getattr(cfg, name) < 1:
             raise UserError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
+    if cfg.epochs is not None and cfg.epochs < 1:
+        raise UserError(f"--epochs must be >= 1 (0 = the preset's), got {cfg.epochs}")
+    if not (math.isfinite(cfg.action_noise) and cfg.action_noise >= 0):
+        raise UserError(f"--action-noise must be a finite number >= 0, got {cfg.action_noise}")
+    splits = [s for s in get_suite("coarse").splits if s != "train"]
+    if cfg.heldout_split is not None and cfg.heldout_split not in splits:
+        raise UserError(f"--heldout-split {cfg.heldout_split!r}: not a held-out split of "
+                        f"MT-Coarse; choose from {', '.join(splits)} or 'none'")
+    try:
+        apply_overrides(preset(cfg.preset), train_overrides(cfg))
+    except ValueError as e:
+        raise UserError(f"--set: {e}") from None
+    if not cfg.fresh:
+        check_output_dir(cfg.out, "quickstart")
 
 
 def quickstart(cfg: QuickstartConfig) -> dict[str, Any]:
-    """Run every step; returns the summary that is also written to ``out/summary.json``."""
+    """Run every step; returns the summary that is also written to ``out/summary.json``.
+
+    Everything is validated first; only then does ``fresh`` delete ``out``, and only if mrest
+    made it as a quickstart output (:mod:`mrest.outputs`)."""
+    from mrest.outputs import claim_output_dir, remove_output_dir
+
     _validate(cfg)
     out = Path(cfg.out)
-    if cfg.fresh and out.exists():
-        shutil.rmtree(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if cfg.fresh:
+        remove_output_dir(out, "quickstart", hint=" for --fresh")
+    claim_output_dir(out, "quickstart")
     t_start = time.perf_counter()
     timings: dict[str, float] = {}
     summary: dict[str, Any] = {"config": asdict(cfg), "timings_s": timings}
 
     t0 = time.perf_counter()
-    summary["vlm"] = step_vlm(cfg)
+    summary["vlm"] = step_vlm(cfg.preset, cfg.overrides)
     timings["vlm_setup"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -160,12 +184,12 @@ def quickstart(cfg: QuickstartConfig) -> dict[str, Any]:
     return summary
 
 
-def step_vlm(cfg: QuickstartConfig) -> dict[str, Any]:
+def step_vlm(preset_name: str, overrides: list[str]) -> dict[str, Any]:
     """Pick the frozen VLM the way training will (``vlm.backend=auto``) and make it available."""
     from mrest.configs import apply_overrides, preset
     from mrest.models.factory import resolve_backend
 
-    backend, kwargs = resolve_backend(apply_overrides(preset(cfg.preset), cfg.overrides).vlm)
+    backend, kwargs = resolve_backend(apply_overrides(preset(preset_name), overrides).vlm)
     if backend == "mini" and not kwargs.get("path"):
         from mrest.models.vlm.mini import ensure_mini_backbone
 
@@ -178,6 +202,11 @@ def step_vlm(cfg: QuickstartConfig) -> dict[str, Any]:
     _say(f"using VLM backend {backend!r} ({kwargs})")
     return {"backend": backend, "pretrained": True, "path": str(kwargs.get("path", "")),
             "action": "found", "seconds": 0.0, "kwargs": {k: str(v) for k, v in kwargs.items()}}
+
+
+def vlm_overrides(vlm: dict[str, Any]) -> list[str]:
+    """Training overrides that pin the VLM :func:`step_vlm` made available."""
+    return ["vlm.backend=mini", f"vlm.path={vlm['path']}"] if vlm["backend"] == "mini" else []
 
 
 def step_collect(cfg: QuickstartConfig, data_dir: Path) -> dict[str, Any]:
@@ -202,20 +231,23 @@ def step_collect(cfg: QuickstartConfig, data_dir: Path) -> dict[str, Any]:
             "expert_success_rate": res["expert_success_rate"], "attempts": res["attempts"]}
 
 
-def step_train(cfg: QuickstartConfig, data_dir: Path, run_dir: Path,
-               vlm: dict[str, Any]) -> dict[str, Any]:
-    from mrest.configs import apply_overrides, preset
-    from mrest.train.loop import train
-
+def train_overrides(cfg: QuickstartConfig) -> list[str]:
+    """The training config overrides the quickstart applies to its preset (VLM aside)."""
     overrides = [f"train.seed={cfg.seed}"]
     if cfg.epochs is not None:
         overrides.append(f"train.epochs={cfg.epochs}")
     on = cfg.target_token
     overrides += [f"policy.target_token={str(on).lower()}", f"policy.goal_token={str(on).lower()}",
                   f"train.keypoint_loss_weight={1.0 if on else 0.0}"]
-    overrides += cfg.overrides  # the user's --set comes last and wins
-    if vlm["backend"] == "mini":
-        overrides += ["vlm.backend=mini", f"vlm.path={vlm['path']}"]
+    return overrides + list(cfg.overrides)  # the user's --set comes last and wins
+
+
+def step_train(cfg: QuickstartConfig, data_dir: Path, run_dir: Path,
+               vlm: dict[str, Any]) -> dict[str, Any]:
+    from mrest.configs import apply_overrides, preset
+    from mrest.train.loop import train
+
+    overrides = train_overrides(cfg) + vlm_overrides(vlm)
     tcfg = apply_overrides(preset(cfg.preset), overrides)
     _say(f"step 2/4 train: preset {cfg.preset!r}, {tcfg.train.epochs} epochs -> {run_dir} "
          f"(re-running resumes from the last checkpoint)")
