@@ -137,7 +137,9 @@ def write_replay(path: str, episode: int, out: str, fps: float | None = None) ->
 def run(args: argparse.Namespace) -> int:
     from mrest.cli import UserError
     from mrest.data.errors import DatasetError
+    from mrest.outputs import check_output_file
 
+    check_output_file(args.out, "--out", suffixes=(".mp4", ".mkv", ".mov", ".avi", ".webm"))
     try:
         n = write_replay(args.path, args.episode, args.out, args.fps)
     except (DatasetError, IndexError, KeyError) as e:

@@ -49,7 +49,9 @@ def run(args: argparse.Namespace) -> int:
     from mrest.eval.evaluate import evaluate
     from mrest.eval.latency import resolve_latency
     from mrest.eval.stats import format_rate
+    from mrest.outputs import check_output_dir
 
+    check_output_dir(args.out, "eval")
     latency = resolve_latency(args.latency_ms, args.latency_profile)
     result = evaluate(args.checkpoint, args.suite, args.split, args.episodes_per_task,
                       args.workers, args.seed, args.out, progress=not args.no_progress,

@@ -164,7 +164,9 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
               "episodes_per_task": episodes_per_task, "max_steps": max_steps,
               "env_kwargs": spec.env_kwargs, "latency": latency.to_dict()}
     if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
+        from mrest.outputs import mark_if_new
+
+        mark_if_new(out, "eval")
         if spec.video_dir:
             Path(spec.video_dir).mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()

@@ -260,8 +260,9 @@ def make_report(run_dirs: Sequence[str | Path], out_dir: str | Path, max_timelin
     records, notes = load_records(files)
     if not records:
         raise UserError("only training-protocol evaluations found; nothing to report")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    from mrest.outputs import mark_if_new
+
+    out = mark_if_new(out_dir, "report")
     plots = [plot_success(records, out / "success.png")]
     for i, (src, tl) in enumerate(find_timelines(run_dirs)[:max_timelines]):
         name = "timeline.png" if i == 0 else f"timeline{i}.png"

@@ -19,7 +19,9 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from mrest.eval.report import make_report
+    from mrest.outputs import check_output_dir
 
+    check_output_dir(args.out, "report")
     summary = make_report(args.run_dirs, args.out)
     print((Path(args.out) / "report.md").read_text())
     print(f"wrote {args.out}/report.md, report.json and {len(summary['plots'])} plot(s)")

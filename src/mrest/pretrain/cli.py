@@ -77,12 +77,17 @@ def run(args: argparse.Namespace) -> int:
         out = cache_root() / "vlm" / f"mini-{cfg.recipe_hash()}"
     else:
         out = Path(args.out)
-    if out.exists() and any(out.iterdir()) and not args.force:
-        raise UserError(f"{out} exists and is not empty (use --force to overwrite)")
+    from mrest.outputs import check_output_dir, write_marker
+
+    if out.is_dir() and any(out.iterdir()) and not args.force:
+        raise UserError(f"--out {str(out)!r} exists and is not empty (use --force to overwrite "
+                        "a VLM mrest built there)")
+    check_output_dir(out, "vlm")  # --force overwrites only a VLM mrest built
 
     from mrest.pretrain.pipeline import pretrain_mini
 
     report = pretrain_mini(cfg, out, progress=not args.no_progress)
+    write_marker(out, "vlm")
     print(_summary(report))
     print(f"wrote {out}/weights.safetensors, config.json, report.json")
     return 0

@@ -303,6 +303,10 @@ def run_cli(args) -> int:
     from mrest.runtime.commands.run import check_scheduling
 
     check_scheduling(args)
+    if args.json:
+        from mrest.outputs import check_output_file
+
+        check_output_file(args.json, "--json", make_parent=True)
     cfg = BenchConfig(duration_s=args.duration, fast_hz=args.fast_hz, mid_hz=args.mid_hz,
                       slow_hz=args.slow_hz, image_size=args.image_size,
                       intra_op_threads=args.intra_op_threads,

@@ -54,6 +54,9 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if not Path(args.data).is_dir():
         raise UserError(f"--data {args.data!r} is not a directory")
+    from mrest.outputs import check_output_dir
+
+    check_output_dir(args.out, "train")
 
     from mrest.data.errors import DatasetError
     from mrest.models.vlm.hf_clip import VLMWeightsNotFound

@@ -22,6 +22,7 @@ from mrest.configs import Config
 from mrest.data.store import Dataset
 from mrest.models.factory import build_policy, build_vlm, suite_stages
 from mrest.models.policy import MResTPolicy, TrainBatch
+from mrest.outputs import mark_if_new
 from mrest.train.checkpoint import find_checkpoint, load_resume_state, save_checkpoint
 from mrest.train.data import TrainData
 from mrest.train.feature_cache import FeatureCache
@@ -143,8 +144,7 @@ def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = True,
     t = cfg.train
     if t.num_threads:
         torch.set_num_threads(t.num_threads)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = mark_if_new(out, "train")
     ds, policy, vlm_build, tdata = setup(cfg, data, quiet)
     policy.to(t.device)
     cache = open_cache(cfg, out, ds, policy, tdata, quiet)

@@ -18,7 +18,6 @@ import signal
 import sys
 import threading
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 from mrest.cli import UserError, parse_stage_values
@@ -132,6 +131,9 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--duration must be > 0, got {args.duration}")
     rates = parse_rates(args.rate)
     check_scheduling(args)
+    from mrest.outputs import check_output_dir
+
+    check_output_dir(args.out, "run")
     from mrest.runtime.executor import Executor, ExecutorConfig
     from mrest.runtime.plot import plot_run_timeline
     from mrest.train.checkpoint import CheckpointError, load_policy
@@ -166,8 +168,9 @@ def run(args: argparse.Namespace) -> int:
                          action_rt_priority=args.rt_priority,
                          background_nice=args.background_nice)
     ex = Executor(policy, robot, cfg, instruction=instruction)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    from mrest.outputs import claim_output_dir
+
+    out = claim_output_dir(args.out, "run")
     print(f"mrest run: {args.robot} robot, {args.duration:g} s, instruction {instruction!r}; "
           f"stages " + ", ".join(f"{s.name} {s.rate_hz:g} Hz" for s in ex.stages)
           + f"; {args.precision} " + "/".join(ex.policy.managed or ("no stage",)),
