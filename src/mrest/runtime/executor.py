@@ -37,7 +37,7 @@ from mrest.runtime.metrics import RunMetrics
 from mrest.runtime.precision import PrecisionConfig, with_precision
 from mrest.runtime.robots.base import Robot
 from mrest.runtime.scheduling import frozen_heap, lower_thread_priority, realtime_thread
-from mrest.runtime.stepper import PolicyStepper, action_to_numpy
+from mrest.runtime.stepper import NonFiniteOutput, PolicyStepper, action_to_numpy
 from mrest.runtime.watchdog import Trip, Watchdog, WatchdogConfig
 from mrest.schedule import num_ticks, tick_time_ns
 from mrest.streams import StageSpec
@@ -99,6 +99,8 @@ class RunResult:
         out["interrupted"] = self.interrupted
         out["rejected_nonfinite"] = self.rejected_nonfinite
         out["rejected_out_of_order"] = self.rejected_out_of_order
+        out["rejected_nonfinite_outputs"] = {s: c["nonfinite_outputs"]
+                                             for s, c in out["stages"].items()}
         out["stage_specs"] = [s.to_dict() for s in self.stages]
         out["settings"] = self.settings
         return out
@@ -123,7 +125,7 @@ class Executor:
         self.policy = with_precision(policy, self.config.precision, robot.stream_specs,
                                      instruction)
         self.stepper = PolicyStepper(self.policy, robot.stream_specs, stages, instruction,
-                                     self.config.buffer_seconds)
+                                     self.config.buffer_seconds, check_finite=True)
         self.stages = stages
         self.metrics = RunMetrics({s.name: s.rate_hz for s in stages}, stages[-1].name)
         self.watchdog = Watchdog(self.config.watchdog, self.stepper.streams,
@@ -155,7 +157,14 @@ class Executor:
                 if is_action and not self._stop.is_set():
                     newest = self.stepper.outputs[spec.name].newest()
                     assert newest is not None and newest.k == k
-                    self.robot.apply_action(action_to_numpy(newest.value), self.clock.now_ns())
+                    action = action_to_numpy(newest.value)
+                    if not np.isfinite(action).all():  # e.g. overflow in the float32 cast
+                        raise NonFiniteOutput(spec.name, k)
+                    self.robot.apply_action(action, self.clock.now_ns())
+            except NonFiniteOutput as e:  # rejected, counted, never sent: hold and report
+                self.metrics.add_nonfinite(spec.name)
+                self._trip(self.watchdog.note_nonfinite(spec.name, str(e), self.clock.now_ns()))
+                return
             except Exception as e:  # any stage fault: hold and report
                 self._trip(self.watchdog.note_error(spec.name, e, self.clock.now_ns()))
                 return
@@ -260,7 +269,8 @@ class Executor:
         c = self.metrics.counters
         parts.append("miss " + "/".join(str(c[s.name].deadline_misses) for s in self.stages))
         rej = sum(b.rejected_nonfinite for b in self.stepper.streams.values())
-        parts.append(f"rejected {rej}")
+        bad = sum(c[s.name].nonfinite_outputs for s in self.stages)
+        parts.append(f"rejected {rej}" + (f" (+{bad} non-finite outputs)" if bad else ""))
         if self.watchdog.trip is not None:
             parts.append(f"TRIPPED: {self.watchdog.trip.cause} ({self.watchdog.trip.source})")
         return " | ".join(parts)

@@ -31,6 +31,8 @@ class StageCounters:
     """Ticks that finished after the next tick was due."""
     skipped_ticks: int = 0
     """Ticks never run because the stage was still busy when they were due."""
+    nonfinite_outputs: int = 0
+    """Outputs (or, for the action stage, actions) rejected for holding NaN / inf."""
 
 
 @dataclass
@@ -56,6 +58,10 @@ class RunMetrics:
             c.deadline_misses += int(missed_deadline)
             c.skipped_ticks += skipped
 
+    def add_nonfinite(self, stage: str) -> None:
+        with self._lock:
+            self.counters[stage].nonfinite_outputs += 1
+
     def of(self, stage: str) -> list[TickRecord]:
         with self._lock:
             return [r for r in self.records if r.stage == stage]
@@ -75,6 +81,7 @@ class RunMetrics:
             "lateness_ms": percentiles_ms([r.lateness_ns for r in recs]),
             "deadline_misses": c.deadline_misses,
             "skipped_ticks": c.skipped_ticks,
+            "nonfinite_outputs": c.nonfinite_outputs,
         }
 
     def action_staleness(self) -> dict[str, np.ndarray]:

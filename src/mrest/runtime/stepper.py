@@ -100,6 +100,32 @@ def resolve_latencies(stages: tuple[StageSpec, ...],
     return with_latencies(stages, {s.name: float(latency_s) for s in stages})
 
 
+class NonFiniteOutput(ValueError):
+    """A stage returned NaN or an infinite value (with ``PolicyStepper(check_finite=True)``);
+    the output was not published."""
+
+    def __init__(self, stage: str, k: int):
+        super().__init__(f"stage {stage!r} produced a non-finite output at tick {k}; it was "
+                         "rejected")
+        self.stage = stage
+        self.k = k
+
+
+def all_finite(value: Any) -> bool:
+    """True if every floating tensor / array in a (nested) tuple, list or dict is finite."""
+    if isinstance(value, torch.Tensor):
+        return not value.is_floating_point() or bool(torch.isfinite(value).all())
+    if isinstance(value, np.ndarray):
+        return value.dtype.kind not in "fc" or bool(np.isfinite(value).all())
+    if isinstance(value, list | tuple):
+        return all(all_finite(v) for v in value)
+    if isinstance(value, dict):
+        return all(all_finite(v) for v in value.values())
+    if isinstance(value, float):
+        return bool(np.isfinite(value))
+    return True
+
+
 def action_to_numpy(value: Any) -> np.ndarray:
     """Last-stage output (1, action_dim) tensor -> (action_dim,) float32 array."""
     arr = value.detach().cpu().numpy() if isinstance(value, torch.Tensor) else np.asarray(value)
@@ -111,8 +137,13 @@ class PolicyStepper:
 
     def __init__(self, policy: StagedPolicy, stream_specs: Mapping[str, StreamSpec],
                  stages: tuple[StageSpec, ...] | None = None, instruction: str = "",
-                 buffer_seconds: float = 2.0, output_capacity: int = 32):
+                 buffer_seconds: float = 2.0, output_capacity: int = 32,
+                 check_finite: bool = False):
         self.policy = policy
+        self.check_finite = check_finite
+        """Refuse a stage output holding NaN / inf: not published, counted in
+        :attr:`nonfinite_outputs`, :class:`NonFiniteOutput` raised (the real-time executor
+        turns it into a watchdog trip: the robot holds)."""
         self.stages: tuple[StageSpec, ...] = tuple(stages if stages is not None
                                                    else policy.stages)
         specs = dict(stream_specs)
@@ -128,6 +159,7 @@ class PolicyStepper:
         self.outputs = {st.name: StageOutputBuffer(st.name, output_capacity)
                         for st in self.stages}
         self.action_stage = self.stages[-1].name
+        self.nonfinite_outputs = {st.name: 0 for st in self.stages}
 
     # ---------------------------------------------------------------- sensors
 
@@ -179,7 +211,8 @@ class PolicyStepper:
 
         ``now_ns`` is the clock to time the computation with; without one (virtual clock) the
         computation takes no time. The output becomes available at ``tau + latency`` or, on a
-        real clock, when it finished if that is later. Exceptions from the policy propagate.
+        real clock, when it finished if that is later. Exceptions from the policy propagate;
+        with ``check_finite`` a non-finite output raises :class:`NonFiniteOutput` unpublished.
         """
         spec = self.spec[stage]
         tau = int(tick_time_ns(k, spec.rate_hz))
@@ -188,6 +221,9 @@ class PolicyStepper:
         with torch.inference_mode():
             value = self.policy.stage_forward(stage, r.inputs)
         end = now_ns() if now_ns is not None else tau
+        if self.check_finite and not all_finite(value):
+            self.nonfinite_outputs[stage] += 1
+            raise NonFiniteOutput(stage, k)
         avail = max(end, tau + spec.latency_ns)
         self.outputs[stage].publish(StageOutput(k, tau, avail, value, dict(r.capture_ns)))
         staleness = {s: (tau - t if t >= 0 else MISSING) for s, t in r.capture_ns.items()}

@@ -1,5 +1,6 @@
-"""Safety watchdog: trips on a stale required stream, N missed deadlines in a row, or a stage
-that raised. The first trip wins and is kept with its cause; the executor then holds the robot.
+"""Safety watchdog: trips on a stale required stream, N missed deadlines in a row, a stage
+that raised, or a stage output / action that is not finite. The first trip wins and is kept
+with its cause; the executor then holds the robot.
 
 Clock-agnostic: callers pass the current time, so the rules are tested on a virtual clock.
 """
@@ -33,7 +34,8 @@ class Trip:
     """Why the watchdog tripped."""
 
     cause: str
-    """``"stale_stream"``, ``"deadline_misses"`` or ``"stage_error"``."""
+    """``"stale_stream"``, ``"deadline_misses"``, ``"stage_error"``, ``"nonfinite_output"``
+    (a stage output or action held NaN / inf and was rejected) or ``"robot_error"``."""
     source: str
     """The stream or stage at fault."""
     detail: str
@@ -96,6 +98,10 @@ class Watchdog:
             return self._set(Trip("deadline_misses", stage,
                                   f"stage {stage!r} missed {n} deadlines in a row", now_ns))
         return None
+
+    def note_nonfinite(self, stage: str, detail: str, now_ns: int) -> Trip:
+        """A stage output or action was NaN / inf (rejected, never sent): trip at once."""
+        return self._set(Trip("nonfinite_output", stage, detail, now_ns))
 
     def note_error(self, stage: str, error: BaseException, now_ns: int) -> Trip:
         return self._set(Trip("stage_error", stage,

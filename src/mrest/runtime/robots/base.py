@@ -36,13 +36,28 @@ class ActionLimits:
     """Largest target speed; a delta bigger than ``max_speed * dt`` is shortened."""
 
     def clip_target(self, previous: np.ndarray, desired: np.ndarray, dt_s: float) -> np.ndarray:
-        """(3,) desired target -> (3,) target inside the box, at most ``max_speed * dt`` away."""
-        step = np.asarray(desired, np.float64) - previous
+        """(3,) desired target -> (3,) target inside the box, at most ``max_speed * dt`` away.
+
+        A desired target with a NaN or infinite coordinate is no target: the previous one is
+        kept (the robot holds), never a NaN (``np.clip`` passes NaN through, and an infinite
+        step scaled to the speed limit is ``inf * 0 = NaN``)."""
+        previous = np.asarray(previous, np.float64)
+        desired = np.asarray(desired, np.float64)
+        if not (np.isfinite(desired).all() and np.isfinite(previous).all()):
+            return np.clip(np.nan_to_num(previous), self.workspace_low, self.workspace_high)
+        step = desired - previous
         norm = float(np.linalg.norm(step))
         limit = self.max_speed_m_s * max(dt_s, 0.0)
         if norm > limit:
             step *= limit / norm
         return np.clip(previous + step, self.workspace_low, self.workspace_high)
+
+
+def finite_action(action: np.ndarray) -> np.ndarray | None:
+    """The action as a flat float64 array, or None if any element is NaN or infinite (a robot
+    then holds instead of moving; the executor rejects such actions before they get here)."""
+    a = np.asarray(action, np.float64).reshape(-1)
+    return a if np.isfinite(a).all() else None
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from collections.abc import Mapping
 import numpy as np
 
 from mrest.runtime.clock import Clock
-from mrest.runtime.robots.base import ActionLimits, Command, Robot, SampleSink
+from mrest.runtime.robots.base import ActionLimits, Command, Robot, SampleSink, finite_action
 from mrest.streams import NS_PER_S, StreamSpec
 
 DEFAULT_LIMITS = ActionLimits((-1.0, -1.0, 0.0), (1.0, 1.0, 1.0), 0.5)
@@ -43,6 +43,8 @@ class ReplayRobot(Robot):
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self.commands: list[Command] = []
+        self.rejected_actions = 0
+        """Non-finite actions refused (each made the robot hold)."""
         self.silenced: set[str] = set()
         """Streams to stop publishing from now on (fault injection in tests)."""
         self.corrupt: dict[str, np.ndarray] = {}
@@ -101,8 +103,12 @@ class ReplayRobot(Robot):
             offset += self._span_ns
 
     def apply_action(self, action: np.ndarray, t_ns: int) -> Command:
-        a = np.asarray(action, np.float64).reshape(-1)
+        a = finite_action(action)
         with self._lock:
+            if a is None:  # never move on NaN / inf: hold where it is
+                self.rejected_actions += 1
+                self._held = True
+                a = np.zeros(1)
             if not self._held:
                 self._target = self.limits.clip_target(self._target, self._target + a[:3],
                                                        self._dt_s)
@@ -117,6 +123,9 @@ class ReplayRobot(Robot):
     @property
     def held(self) -> bool:
         return self._held
+
+    def describe(self) -> dict[str, object]:
+        return {"kind": "replay", "rejected_actions": self.rejected_actions}
 
     def stop(self) -> None:
         self._stop.set()

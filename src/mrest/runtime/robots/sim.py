@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 
 from mrest.runtime.clock import Clock, WallClock, sleep_until_monotonic
-from mrest.runtime.robots.base import Command, Robot, SampleSink
+from mrest.runtime.robots.base import Command, Robot, SampleSink, finite_action
 from mrest.runtime.scheduling import frozen_heap, realtime_thread
 from mrest.streams import StreamSpec
 
@@ -109,6 +109,8 @@ class SimRobot(Robot):
         self.stream_specs: dict[str, StreamSpec] = sensor_specs(self.env_config)
         self.instruction = ""
         self._held = False
+        self.rejected_actions = 0
+        """Non-finite actions refused (each made the robot hold)."""
         self._errors: list[str] = []
         self._proc: Any = None
         self._samples: Any = None  # parent end: samples and status in
@@ -229,7 +231,13 @@ class SimRobot(Robot):
     # ---------------------------------------------------------------- commands
 
     def apply_action(self, action: np.ndarray, t_ns: int) -> Command:
-        a = np.asarray(action, np.float32).reshape(-1)
+        with np.errstate(over="ignore"):  # a float64 beyond float32's range becomes inf: refused
+            checked = finite_action(np.asarray(action, np.float32))
+        if checked is None:  # never send NaN / inf to the controller: hold instead
+            self.rejected_actions += 1
+            self.hold()
+            checked = np.zeros(1)
+        a = checked.astype(np.float32)
         if not self._held:
             self._send(("action", a))
         return Command(t_ns, np.array(self._target), float(a[3]) if a.size > 3 else 0.0)
@@ -255,7 +263,8 @@ class SimRobot(Robot):
         return {"kind": "sim", "physics_hz": self.config.physics_hz,
                 "step_hz": self.config.step_hz, "rt_priority": self.config.rt_priority,
                 "rt_priority_applied": dict(self._rt_applied), "slices": self.steps,
-                "late_slices": self.late_slices, "delivery_ms": delays}
+                "late_slices": self.late_slices, "delivery_ms": delays,
+                "rejected_actions": self.rejected_actions}
 
     def errors(self) -> list[str]:
         if self._proc is not None and self._proc.exitcode not in (None, 0) and not self._errors:
