@@ -1,7 +1,8 @@
 """Checkpoints as evaluation sees them: locate, identify, load (via ``mrest.train.checkpoint``).
 
 A checkpoint directory holds ``policy.json`` (config, stream and stage specs, normaliser stats,
-suite metadata) and ``policy.safetensors``; loading never unpickles.
+suite metadata, the SHA-256 and size of the weights) and ``policy.safetensors``; loading never
+unpickles, and the weights are checked against the recorded hash before they are used.
 """
 
 from __future__ import annotations
@@ -60,7 +61,14 @@ def checkpoint_identity(path: Path) -> PolicyIdentity:
     weights = directory / POLICY_WEIGHTS
     if not weights.is_file():
         raise UserError(f"checkpoint {str(directory)!r}: weights file {POLICY_WEIGHTS} is missing")
-    return document_identity(str(path), sha256_file(weights), doc)
+    digest = sha256_file(weights)
+    recorded = doc.get("weights") if isinstance(doc.get("weights"), dict) else {}
+    if recorded.get("sha256") and recorded["sha256"] != digest:
+        what = ("truncated or replaced" if recorded.get("bytes") is not None
+                and weights.stat().st_size != int(recorded["bytes"]) else "corrupt or altered")
+        raise UserError(f"checkpoint weights {str(weights)!r} do not match the SHA-256 recorded "
+                        f"in policy.json: the file is {what}")
+    return document_identity(str(path), digest, doc)
 
 
 def document_identity(path: str | None, weights_sha256: str | None, doc: dict[str, Any]

@@ -3,7 +3,8 @@
 A checkpoint directory holds::
 
     policy.json            format, config, stream and stage specs, normaliser stats, suite
-                           metadata, VLM identity (backend, build args, weights hash), progress
+                           metadata, VLM identity (backend, build args, weights hash), progress,
+                           and ``weights``: the SHA-256 and size of policy.safetensors
     policy.safetensors     the policy's weights (the frozen VLM is identified, not copied)
     resume.pt              (training only) optimiser / scheduler / RNG state: tensors and plain
                            Python values only, read back with ``torch.load(weights_only=True)``
@@ -11,6 +12,7 @@ A checkpoint directory holds::
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -67,6 +69,8 @@ def save_checkpoint(directory: str | os.PathLike, policy: MResTPolicy, cfg: Conf
     state = {k: v.detach().cpu().contiguous() for k, v in policy.checkpoint_state().items()}
     save_file(state, str(tmp / POLICY_WEIGHTS))
     doc = describe(policy, cfg, vlm_build, suite, progress)
+    doc["weights"] = {"file": POLICY_WEIGHTS, "sha256": sha256_file(tmp / POLICY_WEIGHTS),
+                      "bytes": (tmp / POLICY_WEIGHTS).stat().st_size}
     (tmp / POLICY_JSON).write_text(json.dumps(doc, indent=1))
     if resume_state is not None:
         torch.save(resume_state, tmp / RESUME_STATE)
@@ -81,6 +85,41 @@ def save_checkpoint(directory: str | os.PathLike, policy: MResTPolicy, cfg: Conf
     return directory
 
 
+def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(chunk):
+            h.update(block)
+    return h.hexdigest()
+
+
+def load_weights(path: str | os.PathLike) -> dict[str, torch.Tensor]:
+    """The policy weights of a checkpoint, verified against the size and SHA-256 its
+    policy.json recorded (checkpoints written before the hash existed load unverified).
+
+    A missing, truncated, altered or unreadable weights file raises :class:`CheckpointError`
+    naming the file."""
+    from safetensors import SafetensorError
+
+    ckpt = find_checkpoint(path)
+    doc = read_document(ckpt)
+    f = ckpt / POLICY_WEIGHTS
+    if not f.is_file():
+        raise CheckpointError(f"checkpoint weights {str(f)!r} are missing")
+    want = doc.get("weights") or {}
+    if want.get("bytes") is not None and f.stat().st_size != int(want["bytes"]):
+        raise CheckpointError(f"checkpoint weights {str(f)!r} are {f.stat().st_size} bytes, "
+                              f"policy.json recorded {want['bytes']}: the file is truncated "
+                              "or was replaced")
+    if want.get("sha256") and sha256_file(f) != want["sha256"]:
+        raise CheckpointError(f"checkpoint weights {str(f)!r} do not match the SHA-256 "
+                              "recorded in policy.json: the file is corrupt or was altered")
+    try:
+        return load_file(str(f))
+    except (SafetensorError, OSError, ValueError) as e:
+        raise CheckpointError(f"checkpoint weights {str(f)!r} are unreadable ({e})") from e
+
+
 def find_checkpoint(path: str | os.PathLike) -> Path:
     """A checkpoint directory from itself, its policy.json, or a run directory."""
     p = Path(path)
@@ -93,8 +132,11 @@ def find_checkpoint(path: str | os.PathLike) -> Path:
 
 def read_document(path: str | os.PathLike) -> dict[str, Any]:
     ckpt = find_checkpoint(path)
-    doc = json.loads((ckpt / POLICY_JSON).read_text())
-    if doc.get("format") != FORMAT:
+    try:
+        doc = json.loads((ckpt / POLICY_JSON).read_text())
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        raise CheckpointError(f"{ckpt / POLICY_JSON} is unreadable ({e})") from e
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
         raise CheckpointError(f"{ckpt / POLICY_JSON} is not an {FORMAT!r} document")
     if doc.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"unsupported checkpoint version {doc.get('format_version')!r}")
@@ -127,7 +169,7 @@ def load_policy(path: str | os.PathLike, map_location: str | torch.device = "cpu
             f"with ({want}); point vlm_path at the original weights")
     policy = MResTPolicy(cfg.policy, streams, stages, backbone, augment=cfg.augment,
                          finetune_vlm=finetuned, action_stream=doc["action_stream"])
-    state = load_file(str(ckpt / POLICY_WEIGHTS))
+    state = load_weights(ckpt)
     missing, unexpected = policy.load_state_dict(state, strict=False)
     missing = [k for k in missing if finetuned or not k.startswith("backbone.")]
     if missing or unexpected:

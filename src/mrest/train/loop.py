@@ -249,11 +249,9 @@ def _save(ckpt_dir: Path, policy: MResTPolicy, cfg: Config, vlm_build: dict[str,
 def _restore(state: dict[str, Any], ckpt_dir: Path, policy: MResTPolicy,
              opt: torch.optim.Optimizer, sched: torch.optim.lr_scheduler.LRScheduler
              ) -> tuple[int, int, list[dict[str, float]]]:
-    from safetensors.torch import load_file
+    from mrest.train.checkpoint import load_weights
 
-    from mrest.train.checkpoint import POLICY_WEIGHTS
-
-    weights = load_file(str(find_checkpoint(ckpt_dir) / POLICY_WEIGHTS))
+    weights = load_weights(ckpt_dir)
     policy.load_state_dict(weights, strict=False)
     opt.load_state_dict(state["optimizer"])
     sched.load_state_dict(state["scheduler"])
