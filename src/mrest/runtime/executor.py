@@ -109,6 +109,17 @@ class RunResult:
 StatusCallback = Callable[[float, "Executor"], None]
 
 
+def stream_readers(stages: tuple[StageSpec, ...]) -> dict[str, tuple[str, float]]:
+    """stream -> (name, rate) of the fastest stage that reads it (the watchdog's staleness
+    limits are derived from it)."""
+    out: dict[str, tuple[str, float]] = {}
+    for st in stages:
+        for s in st.streams:
+            if s not in out or st.rate_hz > out[s][1]:
+                out[s] = (st.name, st.rate_hz)
+    return out
+
+
 class Executor:
     """Runs a staged policy against a robot in real time (see module docstring)."""
 
@@ -129,7 +140,7 @@ class Executor:
         self.stages = stages
         self.metrics = RunMetrics({s.name: s.rate_hz for s in stages}, stages[-1].name)
         self.watchdog = Watchdog(self.config.watchdog, self.stepper.streams,
-                                 self.config.required_streams)
+                                 self.config.required_streams, readers=stream_readers(stages))
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
         self._rt_applied = False

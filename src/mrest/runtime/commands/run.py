@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import signal
 import sys
 import threading
@@ -41,8 +42,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--vlm-path", default=None, help="where the VLM weights are (hf-clip)")
     p.add_argument("--intra-op-threads", type=int, default=1,
                    help="torch threads per stage thread (default 1)")
-    p.add_argument("--stale-periods", type=float, default=3.0,
-                   help="watchdog: a stream older than this many periods trips (default 3)")
+    p.add_argument("--stale-consumer-periods", type=float, default=3.0, metavar="N",
+                   help="watchdog: a stream whose newest sample is older than N periods of the "
+                        "fastest stage reading it trips (default 3: force-torque read at 75 Hz "
+                        "may be 40 ms old)")
+    p.add_argument("--stale-periods", type=float, default=3.0, metavar="N",
+                   help="watchdog: ... but never sooner than N of the stream's own periods "
+                        "(default 3)")
+    p.add_argument("--stale-limit-ms", action="append", default=[], metavar="STREAM=MS",
+                   help="watchdog: set one stream's staleness limit outright, e.g. "
+                        "force_torque=60 (repeatable)")
     p.add_argument("--max-misses", type=int, default=5,
                    help="watchdog: this many missed deadlines in a row trip (default 5)")
     # fp32 by default: the same arithmetic as training and simulated evaluation; bf16 is the
@@ -130,6 +139,9 @@ def run(args: argparse.Namespace) -> int:
     if args.duration <= 0:
         raise UserError(f"--duration must be > 0, got {args.duration}")
     rates = parse_rates(args.rate)
+    stale_limits = parse_stage_values(args.stale_limit_ms, "--stale-limit-ms",
+                                      "STREAM=MS with MS > 0, e.g. force_torque=60",
+                                      lambda ms: math.isfinite(ms) and ms > 0)
     check_scheduling(args)
     from mrest.outputs import check_output_dir
 
@@ -152,15 +164,26 @@ def run(args: argparse.Namespace) -> int:
     if unknown:
         raise UserError(f"--rate for unknown stages {sorted(unknown)}; the policy has "
                         f"{[s.name for s in policy.stages]}")
-    if args.stale_periods <= 0 or args.max_misses < 1:
-        raise UserError("--stale-periods must be > 0 and --max-misses >= 1")
+    for flag, v in (("--stale-periods", args.stale_periods),
+                    ("--stale-consumer-periods", args.stale_consumer_periods)):
+        if not (math.isfinite(v) and v > 0):
+            raise UserError(f"{flag} must be a finite number > 0, got {v}")
+    if args.max_misses < 1:
+        raise UserError(f"--max-misses must be >= 1, got {args.max_misses}")
+    read = {s for st in policy.stages for s in st.streams}
+    unknown = set(stale_limits) - read
+    if unknown:
+        raise UserError(f"--stale-limit-ms for streams no stage reads: {sorted(unknown)} "
+                        f"(the policy reads {sorted(read)})")
     from mrest.runtime.precision import PrecisionConfig, cpu_bf16_support
     from mrest.runtime.watchdog import WatchdogConfig
 
     if args.precision == "bf16" and not cpu_bf16_support()["native_bf16"]:
         print("mrest run: this CPU has no native bf16 (amx_bf16 / avx512_bf16): bf16 is "
               "emulated and may be slower than fp32", file=sys.stderr)
-    wd = WatchdogConfig(stale_periods=args.stale_periods, max_consecutive_misses=args.max_misses)
+    wd = WatchdogConfig(stale_periods=args.stale_periods,
+                        stale_consumer_periods=args.stale_consumer_periods,
+                        stale_limits_ms=stale_limits, max_consecutive_misses=args.max_misses)
     cfg = ExecutorConfig(rates_hz=rates, intra_op_threads=args.intra_op_threads, watchdog=wd,
                          precision=PrecisionConfig(args.precision,
                                                    channels_last=args.channels_last),
