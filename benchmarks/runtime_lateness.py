@@ -33,7 +33,7 @@ def parse_variants(text: str) -> list[tuple[int, float]]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--precision", choices=("fp32", "bf16"), default="bf16")
+    ap.add_argument("--precision", choices=("auto", "fp32", "bf16"), default="auto")
     ap.add_argument("--duration", type=float, default=8.0, help="seconds per run")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--variants", default="0:5,0:0.5,0:0.2,10:5,10:0.5,10:0.2")
@@ -56,7 +56,7 @@ def main() -> None:
                               "fast_hz": st["fast"]["achieved_hz"], "lateness_ms": late,
                               "mid_hz": st["mid"]["achieved_hz"],
                               "slow_hz": st["slow"]["achieved_hz"]}), flush=True)
-    print(json.dumps({"benchmark": "runtime_lateness", "precision": args.precision,
+    print(json.dumps({"benchmark": "runtime_lateness", "precision": policy.config.precision,
                       "median_fast_p99_ms": {k: statistics.median(v) for k, v in p99.items()},
                       "loadavg_after": os.getloadavg()}, indent=1))
 

@@ -12,7 +12,7 @@ from mrest.cli import main
 torch.set_num_threads(1)
 
 
-@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+@pytest.mark.parametrize("precision", ["fp32", "bf16", "auto"])
 def test_run_replay_writes_metrics_and_timeline(runtime_checkpoint, tmp_path, capsys,
                                                 precision) -> None:
     ckpt, data, clip = runtime_checkpoint
@@ -32,7 +32,10 @@ def test_run_replay_writes_metrics_and_timeline(runtime_checkpoint, tmp_path, ca
                                                  "force_torque", "proprio"}
     assert m["trip"] is None and (out / "timeline.png").stat().st_size > 10_000
     assert "fast" in err and "Hz" in err  # the status line
-    assert m["settings"]["precision"]["precision"] == precision
+    p = m["settings"]["precision"]
+    assert p["requested"] == precision and p["cpu_model"] and isinstance(p["cpu_flags"], list)
+    want = precision if precision != "auto" else ("bf16" if p["native_bf16"] else "fp32")
+    assert p["precision"] == want
     assert m["settings"]["precision"]["stages"] == ["slow", "mid"]
 
 
@@ -72,7 +75,9 @@ def test_bench_runtime_json_keys(tmp_path) -> None:
     assert d["ratio"] == pytest.approx(d["fast_hz"] / d["sync_hz"])
     assert d["model_sizes"]["slow"]["params"] > 80e6  # ViT-B/32 sized
     assert d["fast_hz"] > d["sync_hz"]
-    assert d["precision"] == "bf16" and isinstance(d["native_bf16"], bool)  # the default
+    # the default is auto: bf16 exactly where the CPU computes it natively
+    assert d["precision_requested"] == "auto" and isinstance(d["native_bf16"], bool)
+    assert d["precision"] == ("bf16" if d["native_bf16"] else "fp32") and d["cpu_model"]
     assert d["precision_detail"]["stages"] == ["slow", "mid"]
     assert d["runtime_settings"]["precision"] == d["precision_detail"]
     assert d["stages"]["fast"]["achieved_hz"] == d["fast_hz"]

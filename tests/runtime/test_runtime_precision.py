@@ -122,7 +122,7 @@ def test_real_policy_bf16_close_to_fp32(runtime_checkpoint) -> None:
 
 
 def test_unknown_precision_is_refused_clearly(capsys) -> None:
-    with pytest.raises(ValueError, match="unknown precision 'fp16'; choose one of fp32, bf16"):
+    with pytest.raises(ValueError, match="'fp16'; choose one of auto, fp32, bf16"):
         PrecisionConfig("fp16")
     with pytest.raises(ValueError, match="not stages of the policy"):
         with_precision(StagedConvNet(), PrecisionConfig("bf16", stages=("vlm",)))
@@ -167,3 +167,19 @@ def test_executor_runs_bf16_stages_and_records_the_settings() -> None:
     assert all(np.isfinite(c.target).all() for c in robot.commands)
     out = ex.stepper.outputs["mid"].newest()
     assert out is not None and out.value.dtype == torch.float32
+
+
+@pytest.mark.parametrize("flags, want", [({"avx2", "avx512f"}, "fp32"),
+                                         ({"avx512f", "avx512_bf16"}, "bf16"),
+                                         ({"amx_tile", "amx_bf16"}, "bf16")])
+def test_auto_picks_bf16_only_with_native_support_and_says_why(monkeypatch, flags, want):
+    import mrest.runtime.precision as prec
+
+    monkeypatch.setattr(prec, "_cpuinfo", lambda: ("Test CPU 9000", set(flags)))
+    assert prec.auto_precision("cpu")[0] == want
+    wrapped = with_precision(StagedConvNet().eval(), PrecisionConfig("auto"),
+                             coarse_like_streams())
+    d = wrapped.describe()
+    assert (d["precision"], d["requested"], d["cpu_model"]) == (want, "auto", "Test CPU 9000")
+    assert set(d["cpu_flags"]) == flags and d["reason"]
+    assert with_precision(wrapped, PrecisionConfig("auto")) is wrapped  # asked again: as is

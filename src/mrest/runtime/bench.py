@@ -10,9 +10,9 @@ a :class:`~mrest.runtime.robots.replay.ReplayRobot` cycling random frames at nat
 (a) multi-rate: the real-time executor, one thread per stage at ``slow_hz`` / ``mid_hz`` /
 ``fast_hz``; (b) synchronous: one loop that runs slow, mid and fast back to back on the latest
 samples as fast as it can (given every core). ``ratio = fast_hz / sync_hz``. Both modes run the
-same :class:`~mrest.runtime.precision.PrecisionPolicy` wrapper (default bf16 slow and mid
-stages, fp32 fast head) and the same GIL switch interval, so the ratio compares schedules, not
-precisions.
+same :class:`~mrest.runtime.precision.PrecisionPolicy` wrapper (default ``auto``: bf16 slow and
+mid stages where the CPU computes bf16 natively, else fp32; fp32 fast head) and the same GIL
+switch interval, so the ratio compares schedules, not precisions.
 """
 
 from __future__ import annotations
@@ -62,10 +62,11 @@ class BenchConfig:
     shared one it would only take cores from other jobs)."""
     warmup_iters: int = 3
     """Untimed forward passes of every stage before measuring."""
-    precision: str = "bf16"
-    """Precision of the slow and mid stages in both modes (``fp32`` or ``bf16``; the fast head
-    is fp32). bf16 by default: on CPUs with AMX / AVX512-bf16 it is what a deployment would
-    pick, and the JSON records whether this CPU has native bf16."""
+    precision: str = "auto"
+    """Precision of the slow and mid stages in both modes (``fp32``, ``bf16`` or ``auto``; the
+    fast head is fp32). auto by default: bf16 where the CPU computes it natively (AMX /
+    AVX512-bf16), else fp32 (emulated bf16 is slower); the JSON records the choice, the CPU
+    model and its flags."""
     channels_last: bool = True
     """channels_last conv weights in the slow and mid stages (both modes)."""
     gil_switch_interval_s: float = 0.0005
@@ -260,8 +261,10 @@ def run_benchmark(cfg: BenchConfig) -> dict[str, Any]:
         "fast_lateness_ms": st["fast"]["lateness_ms"],
         "sync_hz": sync["hz"],
         "ratio": st["fast"]["achieved_hz"] / sync["hz"],
-        "precision": cfg.precision,
+        "precision": policy.config.precision,
+        "precision_requested": cfg.precision,
         "native_bf16": bf16["native_bf16"],
+        "cpu_model": bf16["cpu_model"],
         "precision_detail": policy.describe(),
         "gil_switch_interval_s": cfg.gil_switch_interval_s,
         "action_rt_priority": cfg.action_rt_priority,

@@ -16,7 +16,8 @@ waking fast thread gets the GIL quickly from a thread busy in Python code.
 Precision (``ExecutorConfig.precision``): the policy is wrapped in a
 :class:`~mrest.runtime.precision.PrecisionPolicy`; with ``bf16`` the slow and mid stages compute
 in bfloat16 (about 2x faster on CPUs with AMX / AVX512-bf16) and publish float32, the fast
-stage is untouched.
+stage is untouched; ``auto`` (the CLI's default) picks bf16 only where the hardware computes it
+natively. ``settings()["precision"]`` records the choice, why, the CPU model and its flags.
 """
 
 from __future__ import annotations
@@ -168,7 +169,8 @@ class Executor:
                 if is_action and not self._stop.is_set():
                     newest = self.stepper.outputs[spec.name].newest()
                     assert newest is not None and newest.k == k
-                    action = action_to_numpy(newest.value)
+                    action = (action_to_numpy(newest.value) if self.stepper.chunk_blend is None
+                              else self.stepper.action_at(newest.avail_ns, newest.tick_ns))
                     if not np.isfinite(action).all():  # e.g. overflow in the float32 cast
                         raise NonFiniteOutput(spec.name, k)
                     self.robot.apply_action(action, self.clock.now_ns())

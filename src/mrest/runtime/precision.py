@@ -19,6 +19,13 @@ The fast (action) stage stays fp32 and is called untouched: it is tiny and its l
 picks oneDNN's faster convolution layout (the input follows the weight's format); it applies in
 fp32 as well (same arithmetic, different summation order).
 
+``precision="auto"`` (the default of ``mrest run`` and ``mrest bench runtime``) picks bf16 only
+where the hardware computes it natively -- a CPU with the ``amx_bf16`` or ``avx512_bf16`` flag,
+or a CUDA device that supports bf16 -- and fp32 elsewhere: without them bf16 is emulated and
+slower than fp32 (on a Xeon with AVX-512 but neither flag a ViT-B/32 at 224 px took 603 ms in
+bf16 against 243 ms in fp32 on one core). The choice, why, the CPU model and its relevant
+flags are in :meth:`PrecisionPolicy.describe` (the run metrics' ``settings.precision``).
+
 Which modules a stage runs is observed, not declared: each stage is run once on zero samples
 with forward pre-hooks on every submodule. Modules seen in an fp32 stage as well stay fp32;
 modules no stage ran stay fp32 (autocast still casts their matmuls). Parameters a stage uses
@@ -42,7 +49,12 @@ from mrest.policy_api import StagedPolicy, StageInputs
 from mrest.streams import StageSpec, StreamSpec
 
 PRECISIONS: dict[str, torch.dtype] = {"fp32": torch.float32, "bf16": torch.bfloat16}
-"""Precision names accepted by the runtime -> the compute dtype of the managed stages."""
+"""Concrete precision names -> the compute dtype of the managed stages."""
+PRECISION_CHOICES: tuple[str, ...] = ("auto", *PRECISIONS)
+"""What the runtime accepts: a concrete precision or ``"auto"`` (see :func:`auto_precision`)."""
+CPU_FLAGS = ("avx2", "avx512f", "avx512_vnni", "avx512_bf16", "avx512_fp16", "amx_tile",
+             "amx_bf16", "amx_int8")
+"""The cpuinfo flags that decide how fast bf16 (and int8) matmuls run; recorded in metrics."""
 
 _KEEP_FP32 = (nn.LayerNorm, nn.GroupNorm, nn.RMSNorm, nn.modules.batchnorm._NormBase)
 """Module types whose parameters stay float32 at every precision (see module docstring)."""
@@ -50,9 +62,9 @@ _KEEP_FP32 = (nn.LayerNorm, nn.GroupNorm, nn.RMSNorm, nn.modules.batchnorm._Norm
 
 def check_precision(precision: str) -> str:
     """Return ``precision`` if known, else raise a ValueError that lists the choices."""
-    if precision not in PRECISIONS:
+    if precision not in PRECISION_CHOICES:
         raise ValueError(f"unknown precision {precision!r}; choose one of "
-                         f"{', '.join(PRECISIONS)}")
+                         f"{', '.join(PRECISION_CHOICES)}")
     return precision
 
 
@@ -62,7 +74,9 @@ class PrecisionConfig:
 
     precision: str = "fp32"
     """``"fp32"``, or ``"bf16"``: weights cast to bfloat16, compute under bf16 autocast, outputs
-    cast back to float32 before they are published (fast on CPUs with AMX / AVX512-bf16)."""
+    cast back to float32 before they are published (fast on CPUs with AMX / AVX512-bf16), or
+    ``"auto"``: bf16 where the hardware computes it natively, else fp32
+    (:func:`auto_precision`)."""
     stages: tuple[str, ...] | None = None
     """Stages run at ``precision``; None = every stage but the last (the action stage, which
     is tiny and latency-critical, always stays fp32 unless named here)."""
@@ -83,15 +97,30 @@ class PrecisionConfig:
         return tuple(n for n in names if n in self.stages)
 
 
-def cpu_bf16_support() -> dict[str, Any]:
-    """What this CPU offers for bf16: the cpuinfo flags and what torch/oneDNN report."""
-    flags: set[str] = set()
+def _cpuinfo() -> tuple[str, set[str]]:
+    """(CPU model name, flags) of the first processor in /proc/cpuinfo (Linux)."""
+    model, flags = "", set()
     cpuinfo = Path("/proc/cpuinfo")
-    if cpuinfo.is_file():
-        for line in cpuinfo.read_text().splitlines():
-            if line.startswith("flags"):
-                flags = set(line.split(":", 1)[1].split())
-                break
+    try:
+        lines = cpuinfo.read_text().splitlines() if cpuinfo.is_file() else []
+    except OSError:
+        lines = []
+    for line in lines:
+        key, _, value = line.partition(":")
+        key = key.strip()
+        if key == "model name" and not model:
+            model = value.strip()
+        elif key == "flags" and not flags:
+            flags = set(value.split())
+        if model and flags:
+            break
+    return model or platform.processor() or platform.machine(), flags
+
+
+def cpu_bf16_support() -> dict[str, Any]:
+    """What this CPU offers for bf16: its model, the cpuinfo flags that matter and what
+    torch/oneDNN report."""
+    model, flags = _cpuinfo()
     try:
         onednn = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
     except (AttributeError, RuntimeError):
@@ -100,7 +129,24 @@ def cpu_bf16_support() -> dict[str, Any]:
     return {"amx_bf16": "amx_bf16" in flags, "avx512_bf16": "avx512_bf16" in flags,
             "native_bf16": native, "onednn_bf16": onednn,
             "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-            "machine": platform.machine()}
+            "machine": platform.machine(), "cpu_model": model,
+            "cpu_flags": [f for f in CPU_FLAGS if f in flags]}
+
+
+def auto_precision(device_type: str = "cpu") -> tuple[str, str]:
+    """(``"bf16"`` or ``"fp32"``, why) for a policy on ``device_type``: bf16 only where it is
+    computed natively -- a CUDA device with bf16 support, or a CPU with ``amx_bf16`` or
+    ``avx512_bf16`` -- since emulated bf16 is slower than fp32 (module docstring)."""
+    if device_type == "cuda":
+        if torch.cuda.is_available() and torch.cuda.is_bf16_supported():
+            return "bf16", "the CUDA device supports bf16"
+        return "fp32", "the CUDA device does not support bf16"
+    info = cpu_bf16_support()
+    if info["native_bf16"]:
+        have = [f for f in ("amx_bf16", "avx512_bf16") if info[f]]
+        return "bf16", f"the CPU computes bf16 natively ({', '.join(have)})"
+    return "fp32", ("the CPU has neither amx_bf16 nor avx512_bf16: bf16 would be emulated, "
+                    "slower than fp32")
 
 
 def _map_tensors(value: Any, fn) -> Any:
@@ -177,6 +223,15 @@ class PrecisionPolicy:
     def __init__(self, policy: StagedPolicy, config: PrecisionConfig,
                  stream_specs: Mapping[str, StreamSpec] | None = None, instruction: str = ""):
         self.policy = policy
+        self.requested = config
+        """The config as asked for (``precision`` may be ``"auto"``); :attr:`config` is what
+        runs."""
+        self.reason = "asked for"
+        if config.precision == "auto":
+            device = next((p.device.type for p in policy.parameters()), "cpu") if isinstance(
+                policy, nn.Module) else "cpu"
+            chosen, self.reason = auto_precision(device)
+            config = replace(config, precision=chosen)
         self.config = config
         self.stages = tuple(policy.stages)
         self.streams = policy.streams
@@ -223,7 +278,11 @@ class PrecisionPolicy:
 
     def describe(self) -> dict[str, Any]:
         """JSON-able: the settings and what they did (for metrics and benchmark output)."""
+        cpu = cpu_bf16_support()
         return {**{f.name: getattr(self.config, f.name) for f in fields(self.config)},
+                "requested": self.requested.precision, "reason": self.reason,
+                "cpu_model": cpu["cpu_model"], "cpu_flags": cpu["cpu_flags"],
+                "native_bf16": cpu["native_bf16"],
                 "stages": list(self.managed), "tensors_changed": self.cast_tensors}
 
 
@@ -233,7 +292,7 @@ def with_precision(policy: StagedPolicy, config: PrecisionConfig,
     """Wrap ``policy`` (see :class:`PrecisionPolicy`); a wrapper with the same config is
     returned as is, so the benchmark and the executor can both ask for it."""
     if isinstance(policy, PrecisionPolicy):
-        if policy.config != config:
+        if config not in (policy.config, policy.requested):
             raise ValueError(f"policy already runs at {policy.config}, asked for {config}")
         return policy
     return PrecisionPolicy(policy, config, stream_specs, instruction)

@@ -18,7 +18,7 @@ def add_runtime_arguments(p: argparse.ArgumentParser) -> None:
                    help="torch threads per stage thread (default 1)")
     p.add_argument("--sync-threads", type=int, default=0,
                    help="torch threads of the synchronous loop (default 0 = every core)")
-    add_precision_arguments(p, default="bf16")
+    add_precision_arguments(p, default="auto")
 
 
 DEFAULT_RT_PRIORITY = 10
@@ -28,9 +28,12 @@ DEFAULT_RT_PRIORITY = 10
 def add_precision_arguments(p: argparse.ArgumentParser, default: str) -> None:
     """``--precision``, ``--channels-last``, ``--gil-switch-interval-ms``, ``--rt-priority``
     and ``--background-nice`` (shared by ``mrest bench runtime`` and ``mrest run``)."""
-    p.add_argument("--precision", choices=("fp32", "bf16"), default=default,
+    p.add_argument("--precision", choices=("auto", "fp32", "bf16"), default=default,
                    help="slow and mid stages: fp32, or bf16 weights and compute with fp32 "
-                        f"outputs (fast head always fp32; default {default})")
+                        "outputs, or auto: bf16 only where the CPU computes it natively "
+                        "(amx_bf16 / avx512_bf16) or on a CUDA device with bf16, else fp32 "
+                        f"(fast head always fp32; default {default}; the choice and the CPU "
+                        "are recorded in the metrics)")
     p.add_argument("--channels-last", action=argparse.BooleanOptionalAction, default=True,
                    help="channels_last conv weights in the slow and mid stages (default on)")
     p.add_argument("--gil-switch-interval-ms", type=float, default=0.5,

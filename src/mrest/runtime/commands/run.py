@@ -54,9 +54,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "force_torque=60 (repeatable)")
     p.add_argument("--max-misses", type=int, default=5,
                    help="watchdog: this many missed deadlines in a row trip (default 5)")
-    # fp32 by default: the same arithmetic as training and simulated evaluation; bf16 is the
-    # opt-in speed-up for CPUs with AMX / AVX512-bf16 (or to hold 5/20 Hz on a small CPU)
-    add_precision_arguments(p, default="fp32")
+    # auto: bf16 only where the hardware computes it natively (2x faster slow and mid stages
+    # on CPUs with AMX / AVX512-bf16), else fp32, the arithmetic of training and evaluation
+    add_precision_arguments(p, default="auto")
     p.set_defaults(func=run)
 
 
@@ -196,7 +196,9 @@ def run(args: argparse.Namespace) -> int:
     out = claim_output_dir(args.out, "run")
     print(f"mrest run: {args.robot} robot, {args.duration:g} s, instruction {instruction!r}; "
           f"stages " + ", ".join(f"{s.name} {s.rate_hz:g} Hz" for s in ex.stages)
-          + f"; {args.precision} " + "/".join(ex.policy.managed or ("no stage",)),
+          + f"; {ex.policy.config.precision}"
+          + (" (auto: " + ex.policy.reason + ") " if args.precision == "auto" else " ")
+          + "/".join(ex.policy.managed or ("no stage",)),
           file=sys.stderr)
     tty = sys.stderr.isatty()
     last_line = [-1e9]
