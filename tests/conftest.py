@@ -19,3 +19,18 @@ def tiny_trained_run(tmp_path_factory):
     cfg = tiny_config(clip)
     cfg.train.epochs, cfg.train.steps_per_epoch = 1, 2
     return train(cfg, data, root / "run", quiet=True).checkpoint, data, clip
+
+
+@pytest.fixture(scope="session")
+def tiny_chunked_run(tiny_trained_run, tmp_path_factory):
+    """(checkpoint dir, dataset dir, tiny CLIP dir) of a tiny policy whose fast stage
+    predicts chunks of 4 actions (``policy.action_chunk=4``), on the same synthetic data."""
+    from mrest.models.tiny import tiny_config
+    from mrest.train.loop import train
+
+    _, data, clip = tiny_trained_run
+    cfg = tiny_config(clip)
+    cfg.train.epochs, cfg.train.steps_per_epoch = 1, 2
+    cfg.policy.action_chunk = 4
+    root = tmp_path_factory.mktemp("tiny_chunked")
+    return train(cfg, data, root / "run", quiet=True).checkpoint, data, clip

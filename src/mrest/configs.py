@@ -74,6 +74,13 @@ class PolicyConfig:
     the force-torque/proprio embedding; not in the paper). At an episode's first ticks the
     mid output does not exist yet, and the task decides the first gripper command (MT-Coarse's
     push closes the gripper first, the picks open it): without it the head guesses."""
+    action_chunk: int = 1
+    """Actions the fast stage predicts per tick, for its tick and the next ones at the action
+    stream's rate (ACT-style chunking, blended at run time by ``mrest.chunks``; 1 = the paper's
+    single-step head)."""
+    chunk_decay: float = 0.01
+    """Temporal-ensembling decay when blending chunks (ACT's k; weights exp(-k i), oldest
+    first)."""
     grounding_prior: bool = True
     """Start the target token's attention from the VLM's zero-shot patch-text grounding,
     where the backbone has one (``mini`` does; CLIP's patches are not text-aligned)."""

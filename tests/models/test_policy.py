@@ -23,7 +23,8 @@ INSTR = "pick up the red block"
 
 
 def make_policy(clip_dir, first_person="wrist_rgb", latency=(0.0, 0.0, 0.0), ft_window=1,
-                finetune=False, target_token=False, fast_text=False) -> MResTPolicy:
+                finetune=False, target_token=False, fast_text=False,
+                action_chunk=1) -> MResTPolicy:
     from dataclasses import replace
 
     from mrest.models.factory import with_ft_window
@@ -33,7 +34,7 @@ def make_policy(clip_dir, first_person="wrist_rgb", latency=(0.0, 0.0, 0.0), ft_
     torch.manual_seed(0)
     vlm = build_backbone("hf-clip", path=clip_dir)
     cfg = replace(tiny_policy_cfg(), ft_window=ft_window, target_token=target_token,
-                  fast_text=fast_text)
+                  fast_text=fast_text, action_chunk=action_chunk)
     return MResTPolicy(cfg, streams, stages, vlm,
                        augment=tiny_augment(), finetune_vlm=finetune)
 
@@ -212,3 +213,37 @@ def test_fast_text_lets_the_head_tell_tasks_apart_before_the_mid_output(tiny_cli
         with torch.no_grad():
             actions.append(p.stage_forward("fast", fi))
     assert torch.equal(actions[0], actions[1]) != fast_text
+
+
+def test_a_chunking_head_predicts_the_next_actions_and_learns_from_masked_labels(tiny_clip_dir):
+    p = make_policy(tiny_clip_dir, action_chunk=3)
+    batch = random_train_batch(INSTR)
+    acts = batch.action.numpy()
+    p.normalizer.fit({"force_torque": np.random.randn(50, 6), "proprio": np.random.randn(50, 4),
+                      "action": acts}, action="action")
+    blend = p.chunk_blend
+    assert blend is not None and blend.horizon == 3
+    assert blend.step_ns == p.streams["action"].period_ns and blend.discrete[0][0] == 3
+    # labels (Bf, H, A); the last row's chunk runs past its episode's end
+    batch.action = torch.stack([batch.action, batch.action.roll(1, 0), batch.action], 1)
+    batch.action_valid = torch.ones(6, 3, dtype=torch.bool)
+    batch.action_valid[-1, 1:] = False
+    p.train()
+    loss, info = p(batch)
+    assert torch.isfinite(loss) and "loss_gripper" in info
+    # a label outside the episode must not change the loss (eval mode: no random augmentation)
+    p.eval()
+    with torch.no_grad():
+        a = p(batch)[0]
+        batch.action[-1, 2, :3] += 100.0
+        b = p(batch)[0]
+        batch.action[-2, 1, :3] += 100.0  # ... but one inside it does
+        c = p(batch)[0]
+    assert torch.allclose(a, b) and not torch.allclose(a, c)
+    _, data = fake_episode(p.streams, seconds=0.2)
+    fast = next(s for s in p.stages if s.name == "fast")
+    fi = inputs_from(data, {s: (0,) * fast.window(s) for s in fast.streams})
+    fi.upstream["mid"], fi.upstream_missing["mid"] = None, torch.tensor([True])
+    with torch.no_grad():
+        chunk = p.stage_forward("fast", fi)
+    assert chunk.shape == (1, 3, 4) and set(chunk[0, :, 3].tolist()) <= {-1.0, 1.0}

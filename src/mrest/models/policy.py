@@ -22,6 +22,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from mrest.chunks import ChunkBlend
 from mrest.configs import AugmentConfig, PolicyConfig
 from mrest.data import augment as aug
 from mrest.models.film import FiLM
@@ -58,7 +59,9 @@ class TrainBatch:
     fast_to_mid: torch.Tensor
     """(Bf,) long: row of ``mid`` each fast row reads."""
     action: torch.Tensor
-    """(Bf, A) float32 action labels in env units."""
+    """(Bf, A) float32 action labels in env units; (Bf, H, A) for a chunking policy."""
+    action_valid: torch.Tensor | None = None
+    """(Bf, H) bool: chunk labels inside their episode (None = all)."""
     slow_features: torch.Tensor | None = None
     """(Bs, L, N, D) cached frozen VLM features of the chosen crop (None = compute them)."""
     keypoints: torch.Tensor | None = None
@@ -125,6 +128,9 @@ class MResTPolicy(nn.Module):
             action_stream = acts[0]
         self.action_stream = action_stream
         self.action_dim = int(self.streams[action_stream].shape[0])
+        if cfg.action_chunk < 1:
+            raise ValueError(f"policy.action_chunk must be >= 1, got {cfg.action_chunk}")
+        self.horizon = int(cfg.action_chunk)
 
         w = cfg.width
         self.backbone = backbone
@@ -173,7 +179,7 @@ class MResTPolicy(nn.Module):
         # point is then nearly linear in (keypoint, proprio) instead of buried in a token
         self.head = ActionHead((self.mid_tokens + 1) * w + 2 * self.n_keypoints
                                + (2 if cfg.wrist_keypoint else 0),
-                               self.action_dim, cfg.head_hidden, cfg.head_layers)
+                               self.horizon * self.action_dim, cfg.head_hidden, cfg.head_layers)
         self.normalizer = Normalizer({**dims, action_stream: self.action_dim})
         self._text_cache: dict[str, torch.Tensor] = {}
         self.gripper_loss_weight = 1.0
@@ -187,6 +193,17 @@ class MResTPolicy(nn.Module):
         if len(rgb) != 1:
             raise ValueError(f"stage {stage.name!r} must read exactly one RGB stream, got {rgb}")
         return rgb[0]
+
+    @property
+    def chunk_blend(self) -> ChunkBlend | None:
+        """How the fast stage's chunks become actions (None without chunking); read by
+        ``PolicyStepper`` after the normaliser is fitted (the gripper's values come from it)."""
+        if self.horizon == 1:
+            return None
+        gi = self.normalizer.discrete_gripper
+        lo, hi = (float(v) for v in self.normalizer.gripper_values)
+        return ChunkBlend(self.horizon, self.streams[self.action_stream].period_ns,
+                          float(self.cfg.chunk_decay), () if gi is None else ((gi, lo, hi),))
 
     @property
     def device(self) -> torch.device:
@@ -300,7 +317,8 @@ class MResTPolicy(nn.Module):
     # ------------------------------------------------------------------ fast
     def fast_raw(self, inputs: StageInputs, mid_out: torch.Tensor | None,
                  mid_missing: torch.Tensor | None) -> torch.Tensor:
-        """-> (B, A) head outputs: normalised continuous dims, gripper logit if discrete."""
+        """-> (B, H * A) head outputs (H = ``action_chunk``): normalised continuous dims,
+        gripper logit if discrete."""
         parts = []
         for s in self.vector_streams:
             x = inputs.streams[s].to(self.device).float()           # (B, k, *shape)
@@ -326,17 +344,19 @@ class MResTPolicy(nn.Module):
         return self.head(torch.cat(parts, dim=1))
 
     def to_action(self, raw: torch.Tensor) -> torch.Tensor:
-        """(B, A) head outputs -> (B, A) action in env units."""
+        """(B, H * A) head outputs -> (B, A) action in env units, or (B, H, A) chunk."""
+        raw = raw.reshape(raw.shape[0], self.horizon, self.action_dim)            # (B, H, A)
         act = self.normalizer.unnormalize(self.action_stream, raw)
         gi = self.normalizer.discrete_gripper
         if gi is not None:
             lo, hi = self.normalizer.gripper_values
-            act[:, gi] = torch.where(raw[:, gi] > 0, hi, lo)
-        return act
+            act[..., gi] = torch.where(raw[..., gi] > 0, hi, lo)
+        return act[:, 0] if self.horizon == 1 else act
 
     # ------------------------------------------------------------------ StagedPolicy
     def stage_forward(self, stage: str, inputs: StageInputs) -> Any:
-        """slow -> (B, N, W) tokens; mid -> (B, 2, W) CLS pair; fast -> (B, A) env action."""
+        """slow -> (B, N, W) tokens; mid -> (B, 2, W) CLS pair; fast -> (B, A) env action
+        (or (B, H, A), the next H actions, with ``action_chunk`` H > 1)."""
         if stage == self.slow_name:
             return self.slow_forward(inputs)
         if stage == self.mid_name:
@@ -367,7 +387,9 @@ class MResTPolicy(nn.Module):
         fast_mid = mid_out[batch.fast_to_mid.to(dev)]                          # (Bf, 2, W)
         raw = self.fast_raw(batch.fast, fast_mid,
                             batch.fast.upstream_missing.get(self.mid_name))    # (Bf, A)
-        loss, info = self.bc_loss(raw, batch.action.to(dev))
+        loss, info = self.bc_loss(raw, batch.action.to(dev),
+                                  None if batch.action_valid is None
+                                  else batch.action_valid.to(dev))
         if (self.keypoint_loss_weight > 0 and self.keypoint_head is not None
                 and batch.keypoints is not None and batch.keypoint_valid is not None):
             kp = self.keypoint_head.loss(slow_tokens[:, -self.n_keypoints:],
@@ -404,10 +426,21 @@ class MResTPolicy(nn.Module):
             valid = valid & ~_last(missing).to(self.device).view(-1, 1)
         return valid
 
-    def bc_loss(self, raw: torch.Tensor, action: torch.Tensor
-                ) -> tuple[torch.Tensor, dict[str, float]]:
-        """MSE on normalised continuous dims + BCE on a discrete gripper."""
-        target = self.normalizer.normalize(self.action_stream, action.float())
+    def bc_loss(self, raw: torch.Tensor, action: torch.Tensor,
+                valid: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, float]]:
+        """MSE on normalised continuous dims + BCE on a discrete gripper.
+
+        raw (B, H * A); action (B, A) or (B, H, A) labels; valid (B, H) marks the chunk
+        entries that lie inside their episode (the rest are left out of the loss)."""
+        bsz, h, a = raw.shape[0], self.horizon, self.action_dim
+        action = action.float().view(bsz, -1, a)
+        if action.shape[1] != h:
+            raise ValueError(f"{action.shape[1]} action labels per row for a chunk of {h}")
+        keep = (torch.ones(bsz, h, dtype=torch.bool, device=raw.device) if valid is None
+                else valid.to(raw.device).view(bsz, h)).reshape(-1)
+        raw = raw.reshape(bsz * h, a)[keep]                                       # (N, A)
+        action = action.reshape(bsz * h, a)[keep]                                 # (N, A)
+        target = self.normalizer.normalize(self.action_stream, action)
         gi = self.normalizer.discrete_gripper
         cont = torch.ones(self.action_dim, dtype=torch.bool, device=raw.device)
         info: dict[str, float] = {}

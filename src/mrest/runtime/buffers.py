@@ -202,6 +202,21 @@ class StageOutputBuffer(_TimeRing):
                 return entry
         raise BufferOverrun(f"{self.what}: writer kept lapping the reader")
 
+    def recent_available_at(self, t_ns: int, n: int) -> list[StageOutput]:
+        """Up to ``n`` newest outputs available at ``t_ns``, oldest first (action chunks
+        blend these; ``n`` must stay below the capacity)."""
+        if n >= self.capacity:
+            raise ValueError(f"{self.what}: {n} outputs asked of a ring of {self.capacity}")
+        for _ in range(8):
+            last = self.latest_index_at_or_before(t_ns)
+            if last < 0:
+                return []
+            first = max(0, last - n + 1)
+            entries = [self._entries[i % self.capacity] for i in range(first, last + 1)]
+            if self._check_not_lapped(first):
+                return [e for e in entries if e is not None]
+        raise BufferOverrun(f"{self.what}: writer kept lapping the reader")
+
     def newest(self) -> StageOutput | None:
         """The most recently published output (for its own writer), or None."""
         count = self._count

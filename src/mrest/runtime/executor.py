@@ -169,7 +169,8 @@ class Executor:
                 if is_action and not self._stop.is_set():
                     newest = self.stepper.outputs[spec.name].newest()
                     assert newest is not None and newest.k == k
-                    action = action_to_numpy(newest.value)
+                    action = (action_to_numpy(newest.value) if self.stepper.chunk_blend is None
+                              else self.stepper.action_at(newest.avail_ns, newest.tick_ns))
                     if not np.isfinite(action).all():  # e.g. overflow in the float32 cast
                         raise NonFiniteOutput(spec.name, k)
                     self.robot.apply_action(action, self.clock.now_ns())

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from mrest.chunks import ChunkBlend
 from mrest.policy_api import StagedPolicy, StageInputs
 from mrest.runtime.buffers import StageOutput, StageOutputBuffer, StreamBuffer
 from mrest.schedule import MISSING, tick_time_ns
@@ -160,6 +161,12 @@ class PolicyStepper:
                         for st in self.stages}
         self.action_stage = self.stages[-1].name
         self.nonfinite_outputs = {st.name: 0 for st in self.stages}
+        self.chunk_blend: ChunkBlend | None = getattr(policy, "chunk_blend", None)
+        """How the last stage's action chunks become one action (None: it returns actions)."""
+        if self.chunk_blend is not None:
+            output_capacity = max(output_capacity, self.chunk_blend.horizon + 2)
+            self.outputs[self.action_stage] = StageOutputBuffer(self.action_stage,
+                                                                output_capacity)
 
     # ---------------------------------------------------------------- sensors
 
@@ -230,10 +237,18 @@ class PolicyStepper:
         return TickRecord(stage, k, tau, start, end, avail, r.stream_idx, r.stream_stale,
                           r.upstream_tick, r.upstream_stale, staleness)
 
-    def action_at(self, t_ns: int) -> np.ndarray | None:
-        """Newest action available at ``t_ns`` as (action_dim,) float32, or None."""
-        out = self.outputs[self.action_stage].latest_available_at(t_ns)
-        return None if out is None else action_to_numpy(out.value)
+    def action_at(self, t_ns: int, for_ns: int | None = None) -> np.ndarray | None:
+        """The action for control time ``for_ns`` (default ``t_ns``) from the last stage's
+        outputs available at ``t_ns``, as (action_dim,) float32, or None before the first.
+
+        A policy that returns actions: the newest one. A chunking policy: the blend of the
+        available chunks' entries for ``for_ns`` (:class:`mrest.chunks.ChunkBlend`)."""
+        buf = self.outputs[self.action_stage]
+        if self.chunk_blend is None:
+            out = buf.latest_available_at(t_ns)
+            return None if out is None else action_to_numpy(out.value)
+        outs = buf.recent_available_at(t_ns, self.chunk_blend.horizon)
+        return self.chunk_blend.blend(outs, t_ns if for_ns is None else for_ns)
 
 
 class VirtualClockRunner:

@@ -35,7 +35,11 @@ class TrainData:
 
     def __init__(self, ds: Dataset, stages: Sequence[StageSpec],
                  split: str | Sequence[str] | None = "train",
-                 episodes: Sequence[int] | None = None):
+                 episodes: Sequence[int] | None = None, action_chunk: int = 1):
+        """``action_chunk`` H > 1 labels each control tick with its next H actions."""
+        if action_chunk < 1:
+            raise ValueError(f"action_chunk must be >= 1, got {action_chunk}")
+        self.action_chunk = int(action_chunk)
         self.ds = ds
         self.stages = tuple(stages)
         self.sampler = MultiRateSampler(ds, self.stages, split=split, load=False)
@@ -172,15 +176,29 @@ class TrainData:
             slow_in.stream_missing[tp_stream] = torch.tensor([[f < 0] for _, f in frames])
         kp_xy, kp_valid = self._keypoint_labels(slow_items, tp_stream)
         off, off_valid = self._wrist_offset_labels([items[i] for i in mid_rows])
-        action = torch.from_numpy(np.stack([
-            self._vectors[(it["episode"], self.action_stream)][it["action_idx"]]
-            for it in items]).astype(np.float32))
+        action, action_valid = self._action_labels(items)
         return TrainBatch(slow=slow_in, mid=mid_in, fast=fast_in,
                           mid_to_slow=torch.as_tensor(slow_of, dtype=torch.long),
                           fast_to_mid=torch.as_tensor(mid_of, dtype=torch.long),
-                          action=action, slow_features=features,
+                          action=action, action_valid=action_valid, slow_features=features,
                           keypoints=kp_xy, keypoint_valid=kp_valid,
                           wrist_offset=off, wrist_offset_valid=off_valid)
+
+    def _action_labels(self, items: list[dict[str, Any]]
+                       ) -> tuple[torch.Tensor, torch.Tensor | None]:
+        """(Bf, A) labels, or with chunking (Bf, H, A) labels of the next H actions and
+        (Bf, H) validity (entries past the episode's end repeat its last action, unused)."""
+        h = self.action_chunk
+        rows, valid = [], []
+        for it in items:
+            acts = self._vectors[(it["episode"], self.action_stream)]
+            idx = it["action_idx"] + np.arange(h)
+            valid.append(idx < len(acts))
+            rows.append(acts[np.minimum(idx, len(acts) - 1)])
+        action = torch.from_numpy(np.stack(rows).astype(np.float32))           # (Bf, H, A)
+        if h == 1:
+            return action[:, 0], None
+        return action, torch.from_numpy(np.stack(valid))
 
     def keypoint_table(self, tp_stream: str) -> tuple[torch.Tensor, torch.Tensor]:
         """Labels of every slow-stage image of the training episodes: (M, K, 2), (M, K)."""

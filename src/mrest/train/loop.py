@@ -58,7 +58,7 @@ def setup(cfg: Config, data: str | Path, quiet: bool = True
     mode = "finetuned" if cfg.vlm.finetune else "frozen"
     _log(f"VLM backend {vlm_build['backend']!r} ({n_vlm:,} params, {mode})", quiet)
     policy = build_policy(cfg, ds.streams, stages, backbone=backbone)
-    tdata = TrainData(ds, policy.stages, split="train")
+    tdata = TrainData(ds, policy.stages, split="train", action_chunk=policy.horizon)
     fit_to_data(cfg, policy, tdata)
     return ds, policy, vlm_build, tdata
 
