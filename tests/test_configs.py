@@ -22,7 +22,8 @@ def test_presets_differ_in_numbers_only():
 def test_overrides_are_typed():
     cfg = apply_overrides(preset("cpu"), [
         "train.epochs=3", "train.lr=3e-4", "vlm.finetune=yes", "vlm.path=/w",
-        "policy.wrist_widths=8,16", "augment.hue=0,0.1", "policy.image_size=none",
+        "policy.wrist_widths=8,16", "policy.wrist_blocks=1,1", "augment.hue=0,0.1",
+        "policy.image_size=none",
         "train.steps_per_epoch=7"])
     assert cfg.train.epochs == 3 and cfg.train.lr == 3e-4 and cfg.vlm.finetune is True
     assert cfg.vlm.path == "/w" and cfg.policy.wrist_widths == (8, 16)
@@ -41,3 +42,22 @@ def test_bad_overrides_rejected(bad):
 def test_round_trip_through_dict():
     cfg = apply_overrides(preset("paper"), ["policy.wrist_blocks=1,1,1,1"])
     assert Config.from_dict(cfg.to_dict()) == cfg
+
+
+@pytest.mark.parametrize("bad, field", [
+    ("train.epochs=-1", "train.epochs"), ("train.steps_per_epoch=0", "train.steps_per_epoch"),
+    ("train.batch_size=0", "train.batch_size"), ("policy.heads=3", "policy.heads"),
+    ("policy.width=0", "policy.width"), ("train.lr=nan", "train.lr"),
+    ("train.lr=0", "train.lr"), ("train.grad_clip=inf", "train.grad_clip"),
+    ("vlm.backend=nosuch", "vlm.backend"), ("train.device=gpu", "train.device"),
+    ("policy.wrist_widths=8,16", "policy.wrist_blocks"), ("augment.jitter_p=2", "jitter_p"),
+    ("augment.hue=0.4,0.1", "augment.hue"), ("train.seed=-1", "train.seed")])
+def test_validation_names_the_field(bad, field):
+    with pytest.raises(ValueError, match=field.replace(".", r"\.")):
+        apply_overrides(preset("cpu"), [bad])
+
+
+def test_every_preset_is_valid():
+    for name in ("paper", "cpu"):
+        assert preset(name).validate() is not None
+    assert Config.from_dict({"train": {"epochs": -1}}).train.epochs == -1  # loading: as is

@@ -2,12 +2,19 @@
 
 Overrides use dotted paths and are parsed by the field's declared type (never ``eval``)::
 
-    cfg = apply_overrides(preset("cpu"), ["train.epochs=3", "policy.wrist_widths=16,32"])
+    cfg = apply_overrides(preset("cpu"), ["train.epochs=3", "policy.wrist_widths=16,32",
+                                          "policy.wrist_blocks=1,1"])
+
+and the result is validated (:meth:`Config.validate`: finite numbers, ranges, known names,
+combinations such as ``policy.heads`` dividing ``policy.width``), so every entry point that
+builds a config from a preset and overrides gets one ``ValueError`` naming the field.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -184,6 +191,16 @@ class Config:
     def from_dict(cls, d: dict[str, Any]) -> Config:
         return _from_dict(cls, d)
 
+    def validate(self) -> Config:
+        """Return self, or raise a ValueError naming the first bad field (see
+        :func:`config_errors`). Whether the named device exists is checked at training time
+        (``mrest.train.loop.check_device``): a checkpoint trained on CUDA loads anywhere."""
+        errors = config_errors(self)
+        if errors:
+            raise ValueError(errors[0] if len(errors) == 1 else
+                             f"{errors[0]} (and {len(errors) - 1} more: {'; '.join(errors[1:])})")
+        return self
+
 
 def preset(name: str) -> Config:
     """The named preset: ``paper`` (the paper's numbers) or ``cpu`` (minutes on 2 cores)."""
@@ -290,4 +307,115 @@ def apply_overrides(cfg: Config, overrides: list[str]) -> Config:
         if dataclasses.is_dataclass(tp):
             raise ValueError(f"{key!r} is a section; set one of its fields")
         setattr(obj, leaf, parse_value(text, tp, key))
-    return cfg
+    return cfg.validate()
+
+
+# --- validation ---------------------------------------------------------------------------
+
+_RANGES: dict[str, tuple[float, float, bool]] = {
+    # dotted field -> (low, high, low is inclusive); every element of a tuple field; None ok
+    "policy.image_size": (1, math.inf, True),
+    "policy.wrist_image_size": (1, math.inf, True),
+    "policy.wrist_widths": (1, math.inf, True),
+    "policy.wrist_blocks": (1, math.inf, True),
+    "policy.width": (1, math.inf, True),
+    "policy.fusion_layers": (0, math.inf, True),
+    "policy.heads": (1, math.inf, True),
+    "policy.ff_dim": (1, math.inf, True),
+    "policy.dropout": (0.0, 1.0, True),
+    "policy.ft_window": (1, math.inf, True),
+    "policy.proprio_window": (1, math.inf, True),
+    "policy.head_hidden": (1, math.inf, True),
+    "policy.head_layers": (0, math.inf, True),
+    "policy.action_chunk": (1, math.inf, True),
+    "policy.chunk_decay": (0.0, math.inf, True),
+    "augment.resize_ratio": (1.0, math.inf, True),
+    "augment.shift_ratio": (0.0, 0.5, True),
+    "augment.third_person_offsets": (1, math.inf, True),
+    "augment.jitter_p": (0.0, 1.0, True),
+    "augment.brightness": (0.0, math.inf, True),
+    "augment.contrast": (0.0, math.inf, True),
+    "augment.saturation": (0.0, math.inf, True),
+    "augment.hue": (0.0, 0.5, True),
+    "augment.grayscale_p": (0.0, 1.0, True),
+    "train.epochs": (0, math.inf, True),
+    "train.batch_size": (1, math.inf, True),
+    "train.lr": (0.0, math.inf, False),
+    "train.weight_decay": (0.0, math.inf, True),
+    "train.warmup_epochs": (0.0, math.inf, True),
+    "train.grad_clip": (0.0, math.inf, False),
+    "train.preload_images_mib": (0, math.inf, True),
+    "train.steps_per_epoch": (1, math.inf, True),
+    "train.gripper_loss_weight": (0.0, math.inf, True),
+    "train.keypoint_loss_weight": (0.0, math.inf, True),
+    "train.seed": (0, 2**32 - 1, True),
+    "train.num_threads": (1, math.inf, True),
+    "train.ckpt_every_epochs": (1, math.inf, True),
+    "train.log_every_steps": (1, math.inf, True),
+}
+"""Allowed ranges of the numeric fields (fields not listed only need to be finite)."""
+
+VLM_BACKENDS = ("auto", "hf-clip", "mini")
+"""Built-in ``vlm.backend`` names; others must be registered (``mrest.models.vlm``) first."""
+
+
+def _range_text(low: float, high: float, inclusive: bool) -> str:
+    if high == math.inf:
+        return f"{'>=' if inclusive else '>'} {low:g}"
+    return f"in [{low:g}, {high:g}]" if inclusive else f"in ({low:g}, {high:g}]"
+
+
+def config_errors(cfg: Config) -> list[str]:
+    """Every problem with ``cfg``, one line each naming the field: non-finite numbers,
+    out-of-range values, unknown names, incompatible combinations."""
+    errors: list[str] = []
+    for section in ("vlm", "policy", "augment", "train"):
+        obj = getattr(cfg, section)
+        for f in dataclasses.fields(obj):
+            key, value = f"{section}.{f.name}", getattr(obj, f.name)
+            values = value if isinstance(value, tuple) else (value,)
+            if any(isinstance(v, float) and not math.isfinite(v) for v in values):
+                errors.append(f"{key} must be a finite number, got {value!r}")
+                continue
+            rule = _RANGES.get(key)
+            if rule is None or value is None:
+                continue
+            low, high, inclusive = rule
+            bad = [v for v in values if isinstance(v, int | float) and not isinstance(v, bool)
+                   and not ((v >= low if inclusive else v > low) and v <= high)]
+            if bad:
+                errors.append(f"{key} must be {_range_text(*rule)}, got {value!r}")
+    p, a, t = cfg.policy, cfg.augment, cfg.train
+    if not p.wrist_widths or len(p.wrist_widths) != len(p.wrist_blocks):
+        errors.append(f"policy.wrist_widths {p.wrist_widths!r} and policy.wrist_blocks "
+                      f"{p.wrist_blocks!r} must be non-empty and of the same length")
+    if p.heads >= 1 and p.width >= 1 and p.width % p.heads:
+        errors.append(f"policy.heads ({p.heads}) must divide policy.width ({p.width})")
+    for name in ("brightness", "contrast", "saturation", "hue"):
+        lo, hi = getattr(a, name)
+        if lo > hi:
+            errors.append(f"augment.{name} must be a (low, high) range, got {(lo, hi)!r}")
+    if not isinstance(cfg.vlm.backend, str) or not cfg.vlm.backend:
+        errors.append(f"vlm.backend must be a backend name, got {cfg.vlm.backend!r}")
+    elif cfg.vlm.backend not in VLM_BACKENDS and not _registered_backend(cfg.vlm.backend):
+        errors.append(f"vlm.backend {cfg.vlm.backend!r} is unknown; choose from "
+                      f"{', '.join(VLM_BACKENDS)} (or register one in mrest.models.vlm)")
+    if not DEVICE_PATTERN.fullmatch(str(t.device)):
+        errors.append(f"train.device {t.device!r} is not a torch device name (cpu, cuda, "
+                      "cuda:N, mps)")
+    return errors
+
+
+DEVICE_PATTERN = re.compile(r"cpu|cuda(:\d+)?|mps|xpu(:\d+)?")
+"""Device names ``train.device`` accepts (whether it exists is checked at training time)."""
+
+
+def _registered_backend(name: str) -> bool:
+    """A backend registered at run time (only visible once ``mrest.models.vlm`` is imported)."""
+    import sys
+
+    vlm = sys.modules.get("mrest.models.vlm")
+    try:
+        return vlm is not None and name in vlm.available_backbones()
+    except Exception:  # noqa: BLE001 - a registry problem is not this config's problem
+        return False

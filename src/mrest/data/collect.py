@@ -45,8 +45,12 @@ class BurstConfig:
     """Vertical share of a burst's direction (0 = horizontal only)."""
 
     def __post_init__(self) -> None:
-        if self.rate_hz < 0 or self.distance_m < 0 or self.duration_s <= 0:
-            raise ValueError(f"burst rate and distance must be >= 0 and its duration > 0, got "
+        import math
+
+        if not all(math.isfinite(v) for v in (self.rate_hz, self.distance_m, self.duration_s)) \
+                or self.rate_hz < 0 or self.distance_m < 0 or self.duration_s <= 0:
+            raise ValueError(f"burst rate and distance must be finite and >= 0 and its duration "
+                             f"finite and > 0, got "
                              f"rate_hz={self.rate_hz}, distance_m={self.distance_m}, "
                              f"duration_s={self.duration_s}")
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -54,6 +55,12 @@ def bursts_from_args(args: argparse.Namespace) -> BurstConfig:
     from mrest.cli import UserError
     from mrest.data.collect import BurstConfig
 
+    for flag, v, low_ok in (("--burst-rate", args.burst_rate, True),
+                            ("--burst-distance", args.burst_distance, True),
+                            ("--burst-seconds", args.burst_seconds, False)):
+        if not math.isfinite(v) or v < 0 or (v == 0 and not low_ok):
+            raise UserError(f"{flag} must be a finite number {'>=' if low_ok else '>'} 0, "
+                            f"got {v}")
     try:
         return BurstConfig(rate_hz=args.burst_rate, distance_m=args.burst_distance,
                            duration_s=args.burst_seconds)
@@ -68,6 +75,12 @@ def run(args: argparse.Namespace) -> int:
         raise UserError("--episodes must be >= 1")
     if args.workers < 1:
         raise UserError("--workers must be >= 1")
+    if not (math.isfinite(args.action_noise) and args.action_noise >= 0):
+        raise UserError(f"--action-noise must be a finite number >= 0, got {args.action_noise}")
+    from pathlib import Path
+
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise UserError(f"--out {args.out!r} is a file, not a dataset directory")
     import mrest.envs  # noqa: F401  (MUJOCO_GL before mujoco)
     from mrest.data.collect import CollectConfig, collect
     from mrest.data.errors import DatasetError

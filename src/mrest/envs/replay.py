@@ -9,6 +9,7 @@ frame's capture time. Written with imageio-ffmpeg.
 from __future__ import annotations
 
 import argparse
+import math
 
 import numpy as np
 
@@ -140,6 +141,8 @@ def run(args: argparse.Namespace) -> int:
     from mrest.outputs import check_output_file
 
     check_output_file(args.out, "--out", suffixes=(".mp4", ".mkv", ".mov", ".avi", ".webm"))
+    if args.fps is not None and not (math.isfinite(args.fps) and args.fps > 0):
+        raise UserError(f"--fps must be a finite number > 0, got {args.fps}")
     try:
         n = write_replay(args.path, args.episode, args.out, args.fps)
     except (DatasetError, IndexError, KeyError) as e:

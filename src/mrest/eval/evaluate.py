@@ -144,6 +144,9 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
         raise UserError(f"--workers must be >= 1, got {workers}")
     if seed_set not in SEED_SETS:
         raise UserError(f"--seeds {seed_set!r}: choose from {list(SEED_SETS)}")
+    if max_steps is not None and max_steps < 1:
+        raise UserError(f"--max-steps must be >= 1 (or left out: the suite's episode length), "
+                        f"got {max_steps}")
     task_list = _select_tasks(suite_tasks(suite, split), tasks, suite)
     policy, ident = _prepare_policy(checkpoint, suite, workers)
     env_kwargs = {**recorded_appearance(suite, _trained_task_config(checkpoint, policy)),
@@ -289,6 +292,9 @@ def load_eval_json(path: str | Path) -> dict[str, Any]:
         data = json.loads(p.read_text())
     except (OSError, json.JSONDecodeError) as e:
         raise UserError(f"cannot read eval results {str(p)!r}: {e}") from e
+    if not isinstance(data, dict):
+        raise UserError(f"{str(p)!r} is not an mrest eval.json (a JSON {type(data).__name__}, "
+                        "not an object)")
     if data.get("schema") != SCHEMA:
         raise UserError(f"{str(p)!r} is not an mrest eval.json (schema {data.get('schema')!r})")
     return data

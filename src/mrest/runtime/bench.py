@@ -299,11 +299,20 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run_cli(args) -> int:
-    if args.duration <= 0:
-        from mrest.cli import UserError
+    import math
 
-        raise UserError(f"--duration must be > 0, got {args.duration}")
+    from mrest.errors import UserError
     from mrest.runtime.commands.run import check_scheduling
+
+    for flag in ("duration", "fast_hz", "mid_hz", "slow_hz"):
+        v = getattr(args, flag)
+        if not (math.isfinite(v) and v > 0):
+            raise UserError(f"--{flag.replace('_', '-')} must be a finite number > 0, got {v}")
+    for flag, v, low in (("--image-size", args.image_size, 32),
+                         ("--intra-op-threads", args.intra_op_threads, 1),
+                         ("--sync-threads", args.sync_threads, 0)):
+        if v < low:
+            raise UserError(f"{flag} must be >= {low}, got {v}")
 
     check_scheduling(args)
     if args.json:

@@ -12,6 +12,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "train", help="behaviour-clone an MResT policy on a recorded dataset",
         description="Train the MResT policy. Overrides are typed by the config dataclasses, "
                     "e.g. --set train.epochs=3 --set policy.wrist_widths=16,32,64 "
+                    "--set policy.wrist_blocks=2,2,2 "
                     "--set vlm.backend=hf-clip. Re-running with the same --out resumes from "
                     "the last checkpoint.")
     p.add_argument("--data", required=True, help="dataset directory (mrest multi-rate store)")
@@ -48,17 +49,38 @@ def run(args: argparse.Namespace) -> int:
     try:
         cfg = apply_overrides(preset(args.preset), overrides)
     except ValueError as e:
-        raise UserError(str(e)) from None
+        raise UserError(f"--set: {e}" if args.overrides else str(e)) from None
     if args.print_config:
         print(json.dumps(cfg.to_dict(), indent=1))
         return 0
     if not Path(args.data).is_dir():
         raise UserError(f"--data {args.data!r} is not a directory")
+    if cfg.vlm.path is not None and not Path(cfg.vlm.path).is_dir():
+        flag = "--vlm-path" if args.vlm_path else "--set vlm.path"
+        raise UserError(f"{flag} {cfg.vlm.path!r} is not a directory")
+    if args.eval_every < 0:
+        raise UserError(f"--eval-every must be >= 0 (0 = off), got {args.eval_every}")
+    if args.eval_every > 0:
+        for flag, v in (("--eval-episodes", args.eval_episodes),
+                        ("--eval-best-k", args.eval_best_k)):
+            if v < 1:
+                raise UserError(f"{flag} must be >= 1 with --eval-every, got {v}")
     from mrest.outputs import check_output_dir
+    from mrest.train.loop import check_device
 
     check_output_dir(args.out, "train")
-
+    check_device(cfg.train.device)
     from mrest.data.errors import DatasetError
+    from mrest.data.store import Dataset
+
+    try:
+        episodes = Dataset.open(args.data, validate=False).episodes
+    except DatasetError as e:
+        raise UserError(str(e)) from None
+    if not any(getattr(e, "split", "train") == "train" for e in episodes):
+        raise UserError(f"--data {args.data!r} has no episodes in split 'train' (it has "
+                        f"{len(episodes)} episodes); record some with mrest collect")
+
     from mrest.models.vlm.hf_clip import VLMWeightsNotFound
     from mrest.train.loop import train
 

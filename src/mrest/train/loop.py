@@ -20,6 +20,7 @@ import torch
 
 from mrest.configs import Config
 from mrest.data.store import Dataset
+from mrest.errors import UserError
 from mrest.models.factory import build_policy, build_vlm, suite_stages
 from mrest.models.policy import MResTPolicy, TrainBatch
 from mrest.outputs import mark_if_new
@@ -142,10 +143,14 @@ def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = True,
     evaluation protocol hooks in here: ``mrest.eval.protocol.TrainingEvalProtocol``).
     """
     t = cfg.train
+    cfg.validate()
+    check_device(t.device)
+    if resume and _has_ckpt(Path(out) / "checkpoint"):
+        check_resume(Path(out), cfg, data)
     if t.num_threads:
         torch.set_num_threads(t.num_threads)
-    out = mark_if_new(out, "train")
     ds, policy, vlm_build, tdata = setup(cfg, data, quiet)
+    out = mark_if_new(out, "train")
     policy.to(t.device)
     cache = open_cache(cfg, out, ds, policy, tdata, quiet)
     preload_images(cfg, policy, tdata, cache, quiet)
@@ -222,6 +227,70 @@ def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = True,
 
 
 # ------------------------------------------------------------------------------ helpers
+
+RESUME_MAY_CHANGE = frozenset({
+    "preset", "vlm.path", "train.epochs", "train.ckpt_every_epochs", "train.log_every_steps",
+    "train.num_threads", "train.device", "train.preload_images_mib", "train.cache_dir",
+    "train.fused_adamw"})
+"""Config fields a resumed run may change (how long, where, how fast); any other difference
+from the checkpoint's config makes the old state meaningless for the new run."""
+
+
+def check_device(device: str) -> None:
+    """Refuse a ``train.device`` this machine does not have (one line, no traceback)."""
+    kind = str(device).split(":")[0]
+    ok = {"cpu": lambda: True, "cuda": torch.cuda.is_available,
+          "mps": lambda: bool(getattr(torch.backends, "mps", None)
+                              and torch.backends.mps.is_available()),
+          "xpu": lambda: bool(getattr(torch, "xpu", None) and torch.xpu.is_available())}
+    if kind not in ok or not ok[kind]():
+        raise UserError(f"train.device={device!r}: this machine has no such device "
+                        f"(torch.cuda.is_available() = {torch.cuda.is_available()}); use "
+                        "--set train.device=cpu")
+    if kind == "cuda" and ":" in str(device) and int(str(device).split(":")[1]) >= \
+            torch.cuda.device_count():
+        raise UserError(f"train.device={device!r}: only {torch.cuda.device_count()} CUDA "
+                        "device(s)")
+
+
+def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = list(v) if isinstance(v, tuple) else v
+    return out
+
+
+def check_resume(out: Path, cfg: Config, data: str | Path) -> None:
+    """Refuse to resume the run in ``out`` on another dataset or with a config it cannot
+    continue (:data:`RESUME_MAY_CHANGE` lists what may change), naming the difference."""
+    from mrest.train.checkpoint import CheckpointError, read_document
+
+    hint = ("pass --no-resume (mrest train) or --fresh (mrest quickstart) to start over, or "
+            "use a new --out")
+    try:
+        doc = read_document(out / "checkpoint")
+    except CheckpointError as e:
+        raise UserError(f"cannot resume {str(out)!r}: {e}; {hint}") from None
+    old_data = (doc.get("progress") or {}).get("dataset")
+    if old_data and Path(old_data) != Path(data).resolve():
+        raise UserError(f"--out {str(out)!r} holds a run trained on dataset {old_data!r}, not "
+                        f"{str(Path(data).resolve())!r}; {hint}")
+    try:
+        old = _flat(Config.from_dict(doc.get("config", {})).to_dict())
+    except (TypeError, ValueError) as e:
+        raise UserError(f"cannot resume {str(out)!r}: its config is unreadable ({e}); "
+                        f"{hint}") from None
+    new = _flat(cfg.to_dict())
+    diffs = [f"{k}: {old.get(k)!r} -> {new[k]!r}" for k in sorted(new)
+             if k not in RESUME_MAY_CHANGE and old.get(k) != new[k]]
+    if diffs:
+        more = f" (+{len(diffs) - 3} more)" if len(diffs) > 3 else ""
+        raise UserError(f"--out {str(out)!r} holds a run with a different config "
+                        f"({'; '.join(diffs[:3])}{more}); {hint}")
+
 
 def _has_ckpt(d: Path) -> bool:
     try:

@@ -61,16 +61,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def check_scheduling(args: argparse.Namespace) -> None:
-    """--gil-switch-interval-ms > 0 and --rt-priority in 0..99 (bench and run)."""
-    if not args.gil_switch_interval_ms > 0:
+    """--gil-switch-interval-ms > 0, --rt-priority in 0..99, --background-nice 0..19 (bench
+    and run)."""
+    if not (math.isfinite(args.gil_switch_interval_ms) and args.gil_switch_interval_ms > 0):
         raise UserError(f"--gil-switch-interval-ms must be > 0, got {args.gil_switch_interval_ms}")
     if not 0 <= args.rt_priority <= 99:
         raise UserError(f"--rt-priority must be 0 (off) or 1-99, got {args.rt_priority}")
+    if not 0 <= args.background_nice <= 19:
+        raise UserError(f"--background-nice must be in 0..19, got {args.background_nice}")
 
 
 def parse_rates(items: list[str]) -> dict[str, float]:
-    return parse_stage_values(items, "--rate", "STAGE=HZ with HZ > 0, e.g. fast=200",
-                              lambda hz: hz > 0)
+    return parse_stage_values(items, "--rate", "STAGE=HZ with HZ a finite number > 0, e.g. "
+                              "fast=200", lambda hz: math.isfinite(hz) and hz > 0)
 
 
 def check_streams(policy: Any, robot: Any) -> None:
@@ -136,8 +139,12 @@ def sigterm_as_interrupt() -> Iterator[list[bool]]:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.duration <= 0:
-        raise UserError(f"--duration must be > 0, got {args.duration}")
+    if not (math.isfinite(args.duration) and args.duration > 0):
+        raise UserError(f"--duration must be a finite number > 0, got {args.duration}")
+    if args.intra_op_threads < 1:
+        raise UserError(f"--intra-op-threads must be >= 1, got {args.intra_op_threads}")
+    if args.episode < 0:
+        raise UserError(f"--episode must be >= 0, got {args.episode}")
     rates = parse_rates(args.rate)
     stale_limits = parse_stage_values(args.stale_limit_ms, "--stale-limit-ms",
                                       "STREAM=MS with MS > 0, e.g. force_torque=60",
