@@ -64,6 +64,9 @@ class PolicyConfig:
     proprio_window: int = 1
     """Number of most recent proprioception samples the fast stage reads (paper: 1); more
     give the head the hand's recent motion (MT-Coarse's proprio has no velocity)."""
+    proprio_dims: tuple[int, ...] | None = None
+    """Which dimensions of the proprioception stream the fast stage reads (None = all); e.g.
+    ``0,1,2,3`` leaves out MT-Coarse's commanded-target lead (an ablation)."""
     head_hidden: int = 512
     """Hidden width of the action MLP."""
     head_layers: int = 2

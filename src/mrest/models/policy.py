@@ -18,6 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -169,7 +170,8 @@ class MResTPolicy(nn.Module):
         self.mid_tokens = 2 + self.n_keypoints
         self.mid_missing = nn.Parameter(torch.randn(1, self.mid_tokens, w) * 0.02)
 
-        dims = {s: int(torch.tensor(self.streams[s].shape).prod()) for s in self.vector_streams}
+        self.vector_dims = self._vector_dims(cfg)
+        dims = {s: len(d) for s, d in self.vector_dims.items()}
         in_dim = sum(fast.window(s) * d for s, d in dims.items())
         self.vector_embed = VectorEmbed(in_dim, w)
         self.fast_text = nn.Linear(backbone.text_dim, w) if cfg.fast_text else None
@@ -188,6 +190,31 @@ class MResTPolicy(nn.Module):
         """Weight of the auxiliary keypoint loss in :meth:`forward` (needs labels)."""
 
     # ------------------------------------------------------------------ plumbing
+    def _vector_dims(self, cfg: PolicyConfig) -> dict[str, list[int]]:
+        """stream -> the flattened dims of it the fast stage reads (``proprio_dims``)."""
+        out = {}
+        for s in self.vector_streams:
+            n = int(np.prod(self.streams[s].shape))
+            pick = list(range(n))
+            if cfg.proprio_dims is not None and self.streams[s].kind == StreamKind.PROPRIO:
+                pick = list(cfg.proprio_dims)
+                if not pick or len(set(pick)) != len(pick) or not all(0 <= d < n for d in pick):
+                    raise ValueError(f"policy.proprio_dims {cfg.proprio_dims}: need distinct "
+                                     f"dims of stream {s!r}, which has {n}")
+            out[s] = pick
+        return out
+
+    def _read_dims(self, stream: str, x: np.ndarray | torch.Tensor) -> Any:
+        """(..., d_stream) -> (..., d_read): the dims of a vector stream the policy reads."""
+        pick = self.vector_dims[stream]
+        return x if len(pick) == x.shape[-1] and pick == list(range(len(pick))) else \
+            x[..., pick]
+
+    def fit_normalizer(self, samples: dict[str, np.ndarray], action: str) -> None:
+        """Fit the normaliser on ``stream -> (N, d)`` samples of the full streams."""
+        self.normalizer.fit({s: (self._read_dims(s, x) if s in self.vector_dims else x)
+                             for s, x in samples.items()}, action=action)
+
     def _single_rgb(self, stage: StageSpec) -> str:
         rgb = [s for s in stage.streams if self.streams[s].kind == StreamKind.RGB]
         if len(rgb) != 1:
@@ -322,7 +349,8 @@ class MResTPolicy(nn.Module):
         parts = []
         for s in self.vector_streams:
             x = inputs.streams[s].to(self.device).float()           # (B, k, *shape)
-            x = self.normalizer.normalize(s, x.flatten(2))          # (B, k, d)
+            x = self._read_dims(s, x.flatten(2))                     # (B, k, d)
+            x = self.normalizer.normalize(s, x)                     # (B, k, d)
             miss = inputs.stream_missing.get(s)
             if miss is not None:
                 x = torch.where(miss.to(self.device)[..., None], self.vector_missing[s], x)

@@ -67,7 +67,7 @@ def setup(cfg: Config, data: str | Path, quiet: bool = True
 def fit_to_data(cfg: Config, policy: MResTPolicy, tdata: TrainData) -> None:
     """What a fresh policy takes from the data and config before training: the normaliser,
     the keypoint head's centre, the loss weights (the throughput benchmark calls this too)."""
-    policy.normalizer.fit(tdata.vector_samples(), action=tdata.action_stream)
+    policy.fit_normalizer(tdata.vector_samples(), action=tdata.action_stream)
     if policy.keypoint_head is not None:
         xy, valid = tdata.keypoint_table(policy.tp_stream)
         k = policy.n_keypoints
