@@ -33,7 +33,8 @@ from mrest.train.data import TrainData
 def fit_on(policy, data: str, max_episodes: int, near: int, batch: int = 256) -> dict:
     ds = Dataset.open(data, validate=False)
     eps = list(range(min(max_episodes, len(ds.episodes))))
-    td = TrainData(ds, policy.stages, split=None, episodes=eps, action_chunk=policy.horizon)
+    td = TrainData(ds, policy.stages, split=None, episodes=eps, action_chunk=policy.horizon,
+                   target_lead=policy.target_lead)
     items = np.concatenate(td.groups)
     mse, correct, total, near_ok, near_n = 0.0, 0, 0, 0, 0
     gi = policy.normalizer.discrete_gripper

@@ -64,6 +64,12 @@ class PolicyConfig:
     proprio_window: int = 1
     """Number of most recent proprioception samples the fast stage reads (paper: 1); more
     give the head the hand's recent motion (MT-Coarse's proprio has no velocity)."""
+    target_relative: bool = False
+    """Predict where the commanded target should be relative to the measured hand (a
+    position command; label = observed lead + the expert's move), converted back to the
+    suite's delta action inside the fast stage with the lead it observes (needs a suite that
+    records ``target_lead``, :class:`mrest.streams.TargetLead`). The network itself does not
+    read the lead then (it would copy it into its output). Not in the paper."""
     proprio_dims: tuple[int, ...] | None = None
     """Which dimensions of the proprioception stream the fast stage reads (None = all); e.g.
     ``0,1,2,3`` leaves out MT-Coarse's commanded-target lead (an ablation)."""

@@ -172,3 +172,46 @@ def with_latencies(stages: tuple[StageSpec, ...], latency_s: dict[str, float]
     if unknown:
         raise ValueError(f"latency given for unknown stages {sorted(unknown)}")
     return tuple(replace(s, latency_s=latency_s.get(s.name, s.latency_s)) for s in stages)
+
+
+@dataclass(frozen=True)
+class TargetLead:
+    """Where a suite's proprioception carries the controller's commanded target, as its lead
+    over the measured hand (``target - hand``), and which action dims move that target.
+
+    A suite whose actions move a commanded target (MT-Coarse: ``dx, dy, dz`` per tick) records
+    this in its metadata (``suite["target_lead"]``), so that a policy can learn where the target
+    should be relative to the hand (a position command) and convert it back to the suite's
+    delta action with the lead it observes: ``delta = (target - hand) - lead``.
+    """
+
+    stream: str
+    """The proprioception stream that carries the lead."""
+    index: tuple[int, ...]
+    """Its dims holding the lead, one per moved action dim."""
+    action_index: tuple[int, ...]
+    """Action dims that move the commanded target (same order as ``index``)."""
+    max_lead_m: float
+    """How far the suite lets the target lead the hand, per axis (labels are clipped to it)."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "index", tuple(int(i) for i in self.index))
+        object.__setattr__(self, "action_index", tuple(int(i) for i in self.action_index))
+        if not self.index or len(self.index) != len(self.action_index):
+            raise ValueError(f"target lead: {len(self.index)} lead dims for "
+                             f"{len(self.action_index)} action dims")
+        if not self.max_lead_m > 0:
+            raise ValueError(f"target lead: max_lead_m must be > 0, got {self.max_lead_m}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"stream": self.stream, "index": list(self.index),
+                "action_index": list(self.action_index), "max_lead_m": self.max_lead_m}
+
+    @classmethod
+    def from_suite(cls, suite: dict[str, Any] | None) -> TargetLead | None:
+        """The suite metadata's ``target_lead`` entry, or None where the suite has none."""
+        d = (suite or {}).get("target_lead")
+        if not d:
+            return None
+        return cls(str(d["stream"]), tuple(d["index"]), tuple(d["action_index"]),
+                   float(d["max_lead_m"]))

@@ -24,7 +24,7 @@ INSTR = "pick up the red block"
 
 def make_policy(clip_dir, first_person="wrist_rgb", latency=(0.0, 0.0, 0.0), ft_window=1,
                 finetune=False, target_token=False, fast_text=False,
-                action_chunk=1) -> MResTPolicy:
+                action_chunk=1, target_lead=None) -> MResTPolicy:
     from dataclasses import replace
 
     from mrest.models.factory import with_ft_window
@@ -34,9 +34,10 @@ def make_policy(clip_dir, first_person="wrist_rgb", latency=(0.0, 0.0, 0.0), ft_
     torch.manual_seed(0)
     vlm = build_backbone("hf-clip", path=clip_dir)
     cfg = replace(tiny_policy_cfg(), ft_window=ft_window, target_token=target_token,
-                  fast_text=fast_text, action_chunk=action_chunk)
+                  fast_text=fast_text, action_chunk=action_chunk,
+                  target_relative=target_lead is not None)
     return MResTPolicy(cfg, streams, stages, vlm,
-                       augment=tiny_augment(), finetune_vlm=finetune)
+                       augment=tiny_augment(), finetune_vlm=finetune, target_lead=target_lead)
 
 
 def fake_episode(streams, seconds=1.0, seed=0):
@@ -247,3 +248,53 @@ def test_a_chunking_head_predicts_the_next_actions_and_learns_from_masked_labels
     with torch.no_grad():
         chunk = p.stage_forward("fast", fi)
     assert chunk.shape == (1, 3, 4) and set(chunk[0, :, 3].tolist()) <= {-1.0, 1.0}
+
+
+def test_a_target_relative_policy_turns_its_position_command_into_the_suites_move(
+        tiny_clip_dir):
+    from mrest.streams import TargetLead
+
+    lead = TargetLead("proprio", (1, 2, 3), (0, 1, 2), 0.04)
+    p = make_policy(tiny_clip_dir, target_lead=lead).eval()
+    p.normalizer.fit({"force_torque": np.random.randn(50, 6), "proprio": np.random.randn(50, 1),
+                      "action": np.random.randn(50, 4)}, action="action")
+    assert p.vector_dims["proprio"] == [0]  # the network never reads the lead
+    _, data = fake_episode(p.streams, seconds=0.2)
+    fast = next(s for s in p.stages if s.name == "fast")
+    fi = inputs_from(data, {s: (0,) * fast.window(s) for s in fast.streams})
+    fi.upstream["mid"], fi.upstream_missing["mid"] = None, torch.tensor([True])
+    with torch.no_grad():
+        a = p.stage_forward("fast", fi)
+        fi.streams["proprio"][0, -1, 1:4] += torch.tensor([0.01, -0.02, 0.03])
+        b = p.stage_forward("fast", fi)
+        fi.stream_missing["proprio"] = torch.tensor([[True]])
+        c = p.stage_forward("fast", fi)
+        raw = p.fast_raw(fi, None, torch.tensor([True]))
+    # a larger observed lead means a smaller move for the same position command
+    torch.testing.assert_close(b[0, :3] - a[0, :3], torch.tensor([-0.01, 0.02, -0.03]))
+    # no proprio yet: the target is the hand, the move is the position command itself
+    torch.testing.assert_close(c[0, :3], p.normalizer.unnormalize("action", raw)[0, :3])
+    from dataclasses import replace
+
+    with pytest.raises(ValueError, match="target_lead"):  # a suite without the metadata
+        MResTPolicy(replace(tiny_policy_cfg(), target_relative=True), p.streams, p.stages,
+                    p.backbone)
+
+
+def test_target_relative_labels_convert_back_to_the_recorded_moves():
+    from mrest.streams import TargetLead
+    from mrest.train.data import target_relative_actions
+
+    lead = TargetLead("proprio", (4, 5, 6), (0, 1, 2), 0.04)
+    rng = np.random.default_rng(0)
+    proprio_t = np.arange(0, 100, 4, dtype=np.int64)
+    proprio = rng.normal(0, 0.01, (len(proprio_t), 7)).astype(np.float32)
+    action_t = np.array([-1, 0, 13, 26, 40, 99], dtype=np.int64)
+    action = rng.normal(0, 0.003, (len(action_t), 4)).astype(np.float32)
+    rel = target_relative_actions(action, action_t, proprio, proprio_t, lead)
+    j = np.searchsorted(proprio_t, action_t, side="right") - 1
+    seen = np.where((j >= 0)[:, None], proprio[np.clip(j, 0, None), 4:7], 0.0)
+    np.testing.assert_allclose(rel[:, :3] - seen, action[:, :3], atol=1e-7)
+    np.testing.assert_array_equal(rel[:, 3], action[:, 3])  # the gripper is untouched
+    far = target_relative_actions(action + [1.0, 0, 0, 0], action_t, proprio, proprio_t, lead)
+    assert np.all(far[:, 0] == 0.04)  # clipped to the suite's lead limit

@@ -8,7 +8,7 @@ from typing import Any
 from mrest.configs import Config, VLMConfig
 from mrest.models.policy import MResTPolicy
 from mrest.models.vlm import VLMBackbone, build_backbone
-from mrest.streams import StageSpec, StreamKind, StreamSpec
+from mrest.streams import StageSpec, StreamKind, StreamSpec, TargetLead
 
 DEFAULT_STAGES = (
     StageSpec("slow", 5.0, ("third_person_rgb",)),
@@ -86,11 +86,14 @@ def with_ft_window(stages: tuple[StageSpec, ...], streams: dict[str, StreamSpec]
 
 
 def build_policy(cfg: Config, streams: dict[str, StreamSpec], stages: tuple[StageSpec, ...],
-                 backbone: VLMBackbone | None = None) -> MResTPolicy:
-    """The MResT policy for ``streams`` and ``stages`` (ft window from the config applied)."""
+                 backbone: VLMBackbone | None = None,
+                 suite: dict[str, Any] | None = None) -> MResTPolicy:
+    """The MResT policy for ``streams`` and ``stages`` (ft window from the config applied);
+    ``suite`` is the data's suite metadata (the target lead of ``policy.target_relative``)."""
     if backbone is None:
         backbone, _ = build_vlm(cfg.vlm)
     stages = with_ft_window(tuple(stages), streams, cfg.policy.ft_window,
                             cfg.policy.proprio_window)
     return MResTPolicy(cfg.policy, streams, stages, backbone, augment=cfg.augment,
-                       finetune_vlm=cfg.vlm.finetune)
+                       finetune_vlm=cfg.vlm.finetune,
+                       target_lead=TargetLead.from_suite(suite))

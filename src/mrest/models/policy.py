@@ -34,7 +34,7 @@ from mrest.models.normalize import Normalizer
 from mrest.models.vlm.base import VLMBackbone
 from mrest.models.wrist import WristEncoder
 from mrest.policy_api import StageInputs
-from mrest.streams import StageSpec, StreamKind, StreamSpec, validate_stages
+from mrest.streams import StageSpec, StreamKind, StreamSpec, TargetLead, validate_stages
 
 WRIST_MEAN, WRIST_STD = 0.5, 0.25
 WRIST_OFFSET_SCALE_M = 0.05
@@ -104,7 +104,9 @@ class MResTPolicy(nn.Module):
     def __init__(self, cfg: PolicyConfig, streams: dict[str, StreamSpec],
                  stages: tuple[StageSpec, ...], backbone: VLMBackbone,
                  augment: AugmentConfig | None = None, finetune_vlm: bool = False,
-                 action_stream: str | None = None):
+                 action_stream: str | None = None, target_lead: TargetLead | None = None):
+        """``target_lead``: where the suite's proprio carries the commanded target's lead
+        (needed by ``cfg.target_relative``; the training data's suite metadata has it)."""
         super().__init__()
         validate_stages(stages, streams)
         if len(stages) != 3:
@@ -132,6 +134,19 @@ class MResTPolicy(nn.Module):
         if cfg.action_chunk < 1:
             raise ValueError(f"policy.action_chunk must be >= 1, got {cfg.action_chunk}")
         self.horizon = int(cfg.action_chunk)
+        self.target_lead = target_lead if cfg.target_relative else None
+        if cfg.target_relative:
+            if target_lead is None:
+                raise ValueError("policy.target_relative needs a suite that records where its "
+                                 "proprio carries the commanded target's lead "
+                                 "(suite metadata 'target_lead'); this one does not")
+            if target_lead.stream not in fast.streams:
+                raise ValueError(f"policy.target_relative: the fast stage does not read "
+                                 f"{target_lead.stream!r}, which carries the lead")
+            if self.horizon > 1:
+                raise ValueError("policy.target_relative works with single actions "
+                                 "(policy.action_chunk=1): a chunk's later entries would need "
+                                 "leads not observed yet")
 
         w = cfg.width
         self.backbone = backbone
@@ -196,6 +211,9 @@ class MResTPolicy(nn.Module):
         for s in self.vector_streams:
             n = int(np.prod(self.streams[s].shape))
             pick = list(range(n))
+            if self.target_lead is not None and s == self.target_lead.stream:
+                # the network must not see the lead it is asked to add a move to
+                pick = [d for d in pick if d not in self.target_lead.index]
             if cfg.proprio_dims is not None and self.streams[s].kind == StreamKind.PROPRIO:
                 pick = list(cfg.proprio_dims)
                 if not pick or len(set(pick)) != len(pick) or not all(0 <= d < n for d in pick):
@@ -371,15 +389,36 @@ class MResTPolicy(nn.Module):
             parts.append(self.wrist_offset(mid_out[:, 1]))                      # (B, 2)
         return self.head(torch.cat(parts, dim=1))
 
-    def to_action(self, raw: torch.Tensor) -> torch.Tensor:
-        """(B, H * A) head outputs -> (B, A) action in env units, or (B, H, A) chunk."""
+    def to_action(self, raw: torch.Tensor, fast: StageInputs | None = None) -> torch.Tensor:
+        """(B, H * A) head outputs -> (B, A) action in env units, or (B, H, A) chunk.
+
+        With ``target_relative`` the head's motion dims say where the target should be
+        relative to the hand; the lead observed in ``fast`` (the fast stage's inputs) turns
+        them back into the suite's per-tick target move."""
         raw = raw.reshape(raw.shape[0], self.horizon, self.action_dim)            # (B, H, A)
         act = self.normalizer.unnormalize(self.action_stream, raw)
         gi = self.normalizer.discrete_gripper
         if gi is not None:
             lo, hi = self.normalizer.gripper_values
             act[..., gi] = torch.where(raw[..., gi] > 0, hi, lo)
+        if self.target_lead is not None:
+            if fast is None:
+                raise ValueError("a target-relative policy needs the fast inputs to act")
+            dims = list(self.target_lead.action_index)
+            act[:, 0, dims] = act[:, 0, dims] - self.observed_lead(fast)
         return act[:, 0] if self.horizon == 1 else act
+
+    def observed_lead(self, fast: StageInputs) -> torch.Tensor:
+        """(B, 3) commanded target minus hand in the newest proprio sample the fast stage
+        read (0 where it is missing: at an episode's start the target is the hand)."""
+        assert self.target_lead is not None
+        s = self.target_lead.stream
+        x = _last(fast.streams[s]).to(self.device).float().flatten(1)            # (B, d)
+        lead = x[:, list(self.target_lead.index)]                                # (B, 3)
+        miss = fast.stream_missing.get(s)
+        if miss is not None:
+            lead = torch.where(_last(miss).to(self.device)[:, None], 0.0, lead)
+        return lead
 
     # ------------------------------------------------------------------ StagedPolicy
     def stage_forward(self, stage: str, inputs: StageInputs) -> Any:
@@ -393,7 +432,7 @@ class MResTPolicy(nn.Module):
         if stage == self.fast_name:
             raw = self.fast_raw(inputs, inputs.upstream.get(self.mid_name),
                                 inputs.upstream_missing.get(self.mid_name))
-            return self.to_action(raw)
+            return self.to_action(raw, inputs)
         raise KeyError(f"unknown stage {stage!r}; stages: {[s.name for s in self.stages]}")
 
     def monolithic_action(self, slow: StageInputs, mid: StageInputs, fast: StageInputs
@@ -402,7 +441,7 @@ class MResTPolicy(nn.Module):
         slow_tokens = self.slow_forward(slow)
         mid_out = self.mid_forward(mid, slow_tokens, mid.upstream_missing.get(self.slow_name))
         raw = self.fast_raw(fast, mid_out, fast.upstream_missing.get(self.mid_name))
-        return self.to_action(raw)
+        return self.to_action(raw, fast)
 
     # ------------------------------------------------------------------ training
     def forward(self, batch: TrainBatch) -> tuple[torch.Tensor, dict[str, float]]:

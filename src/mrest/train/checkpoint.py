@@ -25,7 +25,7 @@ from safetensors.torch import load_file, save_file
 from mrest.configs import Config
 from mrest.models.policy import MResTPolicy
 from mrest.models.vlm import build_backbone
-from mrest.streams import StageSpec, StreamSpec
+from mrest.streams import StageSpec, StreamSpec, TargetLead
 
 FORMAT = "mrest-policy"
 FORMAT_VERSION = 1
@@ -168,7 +168,8 @@ def load_policy(path: str | os.PathLike, map_location: str | torch.device = "cpu
             f"{backbone.identity()['weights_sha256']}) differ from those the policy was trained "
             f"with ({want}); point vlm_path at the original weights")
     policy = MResTPolicy(cfg.policy, streams, stages, backbone, augment=cfg.augment,
-                         finetune_vlm=finetuned, action_stream=doc["action_stream"])
+                         finetune_vlm=finetuned, action_stream=doc["action_stream"],
+                         target_lead=TargetLead.from_suite(doc.get("suite")))
     state = load_weights(ckpt)
     missing, unexpected = policy.load_state_dict(state, strict=False)
     missing = [k for k in missing if finetuned or not k.startswith("backbone.")]

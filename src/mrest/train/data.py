@@ -18,7 +18,7 @@ from mrest.data.sampler import MultiRateSampler, rate_grouped_batches
 from mrest.data.store import Dataset
 from mrest.models.policy import TrainBatch
 from mrest.policy_api import StageInputs
-from mrest.streams import StageSpec, StreamKind
+from mrest.streams import StageSpec, StreamKind, TargetLead
 from mrest.train.keypoint_labels import EpisodeKeypoints, episode_keypoints
 from mrest.train.ram_streams import RamStream
 
@@ -35,8 +35,11 @@ class TrainData:
 
     def __init__(self, ds: Dataset, stages: Sequence[StageSpec],
                  split: str | Sequence[str] | None = "train",
-                 episodes: Sequence[int] | None = None, action_chunk: int = 1):
-        """``action_chunk`` H > 1 labels each control tick with its next H actions."""
+                 episodes: Sequence[int] | None = None, action_chunk: int = 1,
+                 target_lead: TargetLead | None = None):
+        """``action_chunk`` H > 1 labels each control tick with its next H actions.
+        ``target_lead`` relabels the target-moving action dims as target-relative-to-hand
+        (:func:`target_relative_actions`)."""
         if action_chunk < 1:
             raise ValueError(f"action_chunk must be >= 1, got {action_chunk}")
         self.action_chunk = int(action_chunk)
@@ -56,6 +59,13 @@ class TrainData:
         # small vector streams live in RAM: (N, *shape) per (episode, stream)
         self._vectors = {(e, s): np.asarray(ds.read(e, s)) for e in self.episodes
                          for s in self.vector_streams}
+        if target_lead is not None:
+            for e in self.episodes:
+                self._vectors[(e, self.action_stream)] = target_relative_actions(
+                    self._vectors[(e, self.action_stream)],
+                    np.asarray(ds.times(e, self.action_stream), np.int64),
+                    np.asarray(ds.read(e, target_lead.stream)),
+                    np.asarray(ds.times(e, target_lead.stream), np.int64), target_lead)
         self.groups = self._labelled_groups()
         self.keypoints: dict[int, EpisodeKeypoints] = {
             e: episode_keypoints(ds.episodes[e].meta) for e in self.episodes}
@@ -305,6 +315,21 @@ class TrainData:
             self._ram[stream] = RamStream(self.episodes,
                                           [self._vectors[(e, stream)] for e in self.episodes])
         return self._ram.get(stream)
+
+
+def target_relative_actions(action: np.ndarray, action_t: np.ndarray, proprio: np.ndarray,
+                            proprio_t: np.ndarray, lead: TargetLead) -> np.ndarray:
+    """(N, A) delta actions -> the same with the target-moving dims replaced by where the
+    target ends up relative to the hand: the lead in the latest proprio sample captured at or
+    before each action's tick (what the fast stage reads there; 0 before the first sample,
+    when the target is the hand) plus the move, clipped to the suite's lead limit."""
+    j = np.searchsorted(proprio_t, action_t, side="right") - 1                 # (N,)
+    seen = proprio.reshape(len(proprio), -1)[:, list(lead.index)]              # (M, 3)
+    observed = np.where((j >= 0)[:, None], seen[np.clip(j, 0, None)], 0.0)     # (N, 3)
+    out = np.array(action, dtype=np.float32, copy=True)
+    dims = list(lead.action_index)
+    out[:, dims] = np.clip(observed + out[:, dims], -lead.max_lead_m, lead.max_lead_m)
+    return out
 
 
 def _dedupe(items: list[dict[str, Any]], stage: str) -> tuple[list[int], list[int]]:

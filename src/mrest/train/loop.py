@@ -58,8 +58,9 @@ def setup(cfg: Config, data: str | Path, quiet: bool = True
     n_vlm = sum(p.numel() for p in backbone.parameters())
     mode = "finetuned" if cfg.vlm.finetune else "frozen"
     _log(f"VLM backend {vlm_build['backend']!r} ({n_vlm:,} params, {mode})", quiet)
-    policy = build_policy(cfg, ds.streams, stages, backbone=backbone)
-    tdata = TrainData(ds, policy.stages, split="train", action_chunk=policy.horizon)
+    policy = build_policy(cfg, ds.streams, stages, backbone=backbone, suite=ds.suite)
+    tdata = TrainData(ds, policy.stages, split="train", action_chunk=policy.horizon,
+                      target_lead=policy.target_lead)
     fit_to_data(cfg, policy, tdata)
     return ds, policy, vlm_build, tdata
 

@@ -49,7 +49,7 @@ from mrest.envs.suites.coarse_tasks import (
     pushed_enough,
     sample_episode,
 )
-from mrest.streams import StageSpec, StreamKind, StreamSpec
+from mrest.streams import StageSpec, StreamKind, StreamSpec, TargetLead
 
 
 @dataclass(frozen=True)
@@ -254,7 +254,10 @@ class CoarseEnv(MultiRateEnv):
 
     def suite_metadata(self) -> dict[str, Any]:
         # which proprio dims are the TCP's world (x, y): training relates keypoints to the hand
-        return {**super().suite_metadata(), "tcp_xy": {"stream": "proprio", "index": [0, 1]}}
+        # and which carry the commanded target's lead (target-relative actions, TargetLead)
+        lead = TargetLead("proprio", (4, 5, 6), (0, 1, 2), self.cfg.max_lead)
+        return {**super().suite_metadata(), "tcp_xy": {"stream": "proprio", "index": [0, 1]},
+                "target_lead": lead.to_dict()}
 
     def episode_meta(self) -> dict[str, Any]:
         if self.episode is None:
