@@ -211,17 +211,25 @@ class Config:
         return self
 
 
+CHUNK = 16
+"""Actions per chunk in both presets (Diffusion Policy predicts 16; 0.21 s at 75 Hz)."""
+
+
 def preset(name: str) -> Config:
     """The named preset: ``paper`` (the paper's numbers) or ``cpu`` (minutes on 2 cores)."""
     if name == "paper":
-        return Config(preset="paper")
+        # the paper's architecture; the head predicts chunks of 16 actions (ACT-style, blended
+        # at run time), which is not an architecture change of the stages: single-step heads
+        # stall where the expert both waits and moves (docs/benchmarks.md)
+        return Config(preset="paper", policy=PolicyConfig(action_chunk=CHUNK))
     if name == "cpu":
         return Config(
             preset="cpu",
             policy=PolicyConfig(image_size=None, wrist_image_size=64,
                                 wrist_widths=(16, 32, 64, 128), wrist_stem_pool=True,
                                 width=64, fusion_layers=2, heads=4, ff_dim=128, dropout=0.0,
-                                head_hidden=256, target_token=True, goal_token=True),
+                                head_hidden=256, target_token=True, goal_token=True,
+                                action_chunk=CHUNK),
             augment=AugmentConfig(third_person_offsets=5),
             # one intra-op thread: on a busy 2-core box two threads ran ~14x slower (spinning
             # OpenMP workers), and at these sizes a second thread gains little when idle
