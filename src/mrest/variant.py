@@ -94,6 +94,7 @@ def run(args: argparse.Namespace) -> int:
 def _validate(cfg: VariantConfig) -> None:
     from mrest.cli import UserError
     from mrest.eval.suite_io import suite_info
+    from mrest.outputs import check_output_file
 
     if not re.fullmatch(r"[A-Za-z0-9._+-]+", cfg.name):
         raise UserError(f"--name {cfg.name!r}: use letters, digits and . _ + - only")
@@ -105,8 +106,10 @@ def _validate(cfg: VariantConfig) -> None:
     bad = [s for s in cfg.splits if s not in splits]
     if bad:
         raise UserError(f"--splits {bad}: suite {cfg.suite!r} has {list(splits)}")
-    if cfg.table is not None and Path(cfg.table).is_dir():
-        raise UserError(f"--table {cfg.table!r} is a directory, not a markdown file")
+    if cfg.table is not None:
+        check_output_file(cfg.table, "--table", suffixes=(".md",))
+    if Path(cfg.out).exists() and not Path(cfg.out).is_dir():
+        raise UserError(f"--out {cfg.out!r} is a file, not a directory")
 
 
 def run_variant(cfg: VariantConfig) -> list[str]:
