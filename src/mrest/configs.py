@@ -170,6 +170,12 @@ class TrainConfig:
     """Weight of the auxiliary loss on the keypoint tokens' world (x, y): the named object's
     start position and its goal, from each episode's privileged metadata (training only; the
     policy never reads privileged state). 0 = off, as in the paper."""
+    keypoint_scenes: int = 0
+    """Static scenes (a reset and one frame each, no expert) rendered from the data's suite,
+    split and appearance to supervise the keypoint tokens too (``mrest.train.keypoint_scenes``;
+    training only; needs ``keypoint_loss_weight`` > 0). 0 = only the demonstrations."""
+    keypoint_scene_batch: int = 32
+    """Static scenes per training step (with ``keypoint_scenes``)."""
     seed: int = 0
     """Seed of model init, sampling and augmentation."""
     device: str = "cpu"
@@ -365,6 +371,8 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
     "train.steps_per_epoch": (1, math.inf, True),
     "train.gripper_loss_weight": (0.0, math.inf, True),
     "train.keypoint_loss_weight": (0.0, math.inf, True),
+    "train.keypoint_scenes": (0, math.inf, True),
+    "train.keypoint_scene_batch": (1, math.inf, True),
     "train.seed": (0, 2**32 - 1, True),
     "train.num_threads": (1, math.inf, True),
     "train.ckpt_every_epochs": (1, math.inf, True),

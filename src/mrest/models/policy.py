@@ -73,6 +73,8 @@ class TrainBatch:
     """(Bm, 2) named object minus TCP, world (x, y) metres, per mid row's wrist image."""
     wrist_offset_valid: torch.Tensor | None = None
     """(Bm,) bool: which wrist offset labels hold."""
+    scenes: Any = None
+    """Static scenes for the keypoint loss (``mrest.train.keypoint_scenes.SceneBatch``)."""
 
 
 class SlowAdapter(nn.Module):
@@ -464,6 +466,13 @@ class MResTPolicy(nn.Module):
                                          self._keypoint_mask(batch))
             loss = loss + self.keypoint_loss_weight * kp
             info["loss_keypoint"] = float(kp.detach())
+        if self.keypoint_loss_weight > 0 and self.keypoint_head is not None and batch.scenes:
+            sc = batch.scenes
+            tokens = self.slow_forward(sc.slow_inputs(), sc.features)           # (S, N, W)
+            kp = self.keypoint_head.loss(tokens[:, -self.n_keypoints:], sc.xy.to(dev),
+                                         sc.valid.to(dev))
+            loss = loss + self.keypoint_loss_weight * kp
+            info["loss_keypoint_scenes"] = float(kp.detach())
         if (self.keypoint_loss_weight > 0 and self.wrist_offset is not None
                 and batch.wrist_offset is not None and batch.wrist_offset_valid is not None):
             wo = self._wrist_offset_loss(mid_out, batch)

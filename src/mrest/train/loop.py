@@ -27,6 +27,7 @@ from mrest.outputs import mark_if_new
 from mrest.train.checkpoint import find_checkpoint, load_resume_state, save_checkpoint
 from mrest.train.data import TrainData
 from mrest.train.feature_cache import FeatureCache
+from mrest.train.keypoint_scenes import KeypointScenes, build_keypoint_scenes
 from mrest.train.optim import make_optimizer, make_scheduler
 
 
@@ -75,6 +76,19 @@ def fit_to_data(cfg: Config, policy: MResTPolicy, tdata: TrainData) -> None:
         policy.keypoint_head.fit_centre(xy[:, :k], valid[:, :k])
     policy.gripper_loss_weight = cfg.train.gripper_loss_weight
     policy.keypoint_loss_weight = cfg.train.keypoint_loss_weight
+
+
+def keypoint_scenes(cfg: Config, policy: MResTPolicy, ds: Dataset, quiet: bool
+                    ) -> KeypointScenes | None:
+    """The static keypoint scenes of ``train.keypoint_scenes`` (None when off)."""
+    t = cfg.train
+    if t.keypoint_scenes <= 0 or t.keypoint_loss_weight <= 0 or policy.keypoint_head is None:
+        return None
+    t0 = time.perf_counter()
+    scenes = build_keypoint_scenes(policy, ds, t.keypoint_scenes, seed=t.seed)
+    _log(f"{len(scenes)} static keypoint scenes rendered and encoded "
+         f"({time.perf_counter() - t0:.1f}s)", quiet)
+    return scenes
 
 
 def open_cache(cfg: Config, out: Path, ds: Dataset, policy: MResTPolicy, tdata: TrainData,
@@ -155,6 +169,8 @@ def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = True,
     policy.to(t.device)
     cache = open_cache(cfg, out, ds, policy, tdata, quiet)
     preload_images(cfg, policy, tdata, cache, quiet)
+    scenes = keypoint_scenes(cfg, policy, ds, quiet)
+    scene_rng = torch.Generator().manual_seed(t.seed)
 
     steps_per_epoch = t.steps_per_epoch or len(
         tdata.epoch_batches(0, t.batch_size, t.rate_grouped, t.seed))
@@ -186,6 +202,8 @@ def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = True,
             ep_losses, t0, n_samples = [], time.perf_counter(), 0
             for idx in batches:
                 batch = tdata.make_batch(idx, policy.tp_stream, cache)
+                if scenes is not None:
+                    batch.scenes = scenes.batch(t.keypoint_scene_batch, scene_rng)
                 info, gnorm = train_step(policy, opt, batch, params, t.grad_clip)
                 sched.step()
                 step += 1

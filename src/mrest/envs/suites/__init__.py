@@ -82,6 +82,13 @@ def make_env(suite: str, **kwargs: Any):
     return _load(get_suite(suite).env_entry)(**kwargs)
 
 
+def appearance_kwargs(suite: str, task_config: dict[str, Any] | None) -> dict[str, Any]:
+    """Env kwargs that draw scenes as a recording with ``task_config`` was drawn (the suite
+    env's ``appearance_keys``)."""
+    keys = getattr(_load(get_suite(suite).env_entry), "appearance_keys", ())
+    return {k: task_config[k] for k in keys if task_config and k in task_config}
+
+
 def make_expert(suite: str, env: Any):
     factory: Callable[[Any], Any] = _load(get_suite(suite).expert_entry)
     return factory(env)
