@@ -235,7 +235,7 @@ def preset(name: str) -> Config:
                                 wrist_widths=(16, 32, 64, 128), wrist_stem_pool=True,
                                 width=64, fusion_layers=2, heads=4, ff_dim=128, dropout=0.0,
                                 head_hidden=256, target_token=True, goal_token=True,
-                                action_chunk=CHUNK),
+                                wrist_keypoint=True, action_chunk=CHUNK),
             augment=AugmentConfig(third_person_offsets=5),
             # one intra-op thread: on a busy 2-core box two threads ran ~14x slower (spinning
             # OpenMP workers), and at these sizes a second thread gains little when idle
@@ -243,7 +243,7 @@ def preset(name: str) -> Config:
             # paper's architecture never learned to find the named object (docs/benchmarks.md)
             train=TrainConfig(epochs=8, batch_size=64, lr=1e-3, warmup_epochs=1.0,
                               steps_per_epoch=None, log_every_steps=20, num_threads=1,
-                              keypoint_loss_weight=1.0),
+                              keypoint_loss_weight=1.0, keypoint_scenes=3000),
         )
     raise ValueError(f"unknown preset {name!r}; known: paper, cpu")
 

@@ -43,9 +43,10 @@ class QuickstartConfig:
     epochs: int | None = 3
     """Override of the preset's epochs (None = preset): ~6000 steps of 64 fit the budget."""
     target_token: bool = True
-    """Keypoint tokens for the named object and its goal, trained with the auxiliary keypoint
-    loss (``policy.target_token``, ``policy.goal_token``, ``train.keypoint_loss_weight``);
-    False = the paper's architecture."""
+    """Keypoint tokens for the named object and its goal and the wrist camera's estimate of
+    the object's offset from the hand, trained with the auxiliary keypoint loss
+    (``policy.target_token``, ``policy.goal_token``, ``policy.wrist_keypoint``,
+    ``train.keypoint_loss_weight``); False = the paper's architecture."""
     eval_episodes_per_task: int = 10
     """Evaluation rollouts per task on the train split."""
     heldout_split: str | None = "heldout-visual"
@@ -75,8 +76,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--epochs", type=int, default=d.epochs,
                    help="training epochs (default: %(default)s; 0 = the preset's)")
     p.add_argument("--no-target-token", action="store_true",
-                   help="train the paper's architecture (no keypoint tokens, no auxiliary "
-                        "keypoint loss)")
+                   help="train the paper's architecture (no keypoint tokens or wrist "
+                        "offset, no auxiliary keypoint loss)")
     p.add_argument("--eval-episodes-per-task", type=int, default=d.eval_episodes_per_task)
     p.add_argument("--heldout-split", default=d.heldout_split,
                    help="held-out split to evaluate too ('none' to skip)")
@@ -238,6 +239,7 @@ def train_overrides(cfg: QuickstartConfig) -> list[str]:
         overrides.append(f"train.epochs={cfg.epochs}")
     on = cfg.target_token
     overrides += [f"policy.target_token={str(on).lower()}", f"policy.goal_token={str(on).lower()}",
+                  f"policy.wrist_keypoint={str(on).lower()}",
                   f"train.keypoint_loss_weight={1.0 if on else 0.0}"]
     return overrides + list(cfg.overrides)  # the user's --set comes last and wins
 
