@@ -216,6 +216,15 @@ def test_fast_text_lets_the_head_tell_tasks_apart_before_the_mid_output(tiny_cli
     assert torch.equal(actions[0], actions[1]) != fast_text
 
 
+def fast_inputs_without_mid(p) -> StageInputs:
+    """One fast-stage input row of a fake episode's first samples, before any mid output."""
+    _, data = fake_episode(p.streams, seconds=0.2)
+    fast = next(s for s in p.stages if s.name == "fast")
+    fi = inputs_from(data, {s: (0,) * fast.window(s) for s in fast.streams})
+    fi.upstream["mid"], fi.upstream_missing["mid"] = None, torch.tensor([True])
+    return fi
+
+
 def test_a_chunking_head_predicts_the_next_actions_and_learns_from_masked_labels(tiny_clip_dir):
     p = make_policy(tiny_clip_dir, action_chunk=3)
     batch = random_train_batch(INSTR)
@@ -241,10 +250,7 @@ def test_a_chunking_head_predicts_the_next_actions_and_learns_from_masked_labels
         batch.action[-2, 1, :3] += 100.0  # ... but one inside it does
         c = p(batch)[0]
     assert torch.allclose(a, b) and not torch.allclose(a, c)
-    _, data = fake_episode(p.streams, seconds=0.2)
-    fast = next(s for s in p.stages if s.name == "fast")
-    fi = inputs_from(data, {s: (0,) * fast.window(s) for s in fast.streams})
-    fi.upstream["mid"], fi.upstream_missing["mid"] = None, torch.tensor([True])
+    fi = fast_inputs_without_mid(p)
     with torch.no_grad():
         chunk = p.stage_forward("fast", fi)
     assert chunk.shape == (1, 3, 4) and set(chunk[0, :, 3].tolist()) <= {-1.0, 1.0}
@@ -259,10 +265,7 @@ def test_a_target_relative_policy_turns_its_position_command_into_the_suites_mov
     p.normalizer.fit({"force_torque": np.random.randn(50, 6), "proprio": np.random.randn(50, 1),
                       "action": np.random.randn(50, 4)}, action="action")
     assert p.vector_dims["proprio"] == [0]  # the network never reads the lead
-    _, data = fake_episode(p.streams, seconds=0.2)
-    fast = next(s for s in p.stages if s.name == "fast")
-    fi = inputs_from(data, {s: (0,) * fast.window(s) for s in fast.streams})
-    fi.upstream["mid"], fi.upstream_missing["mid"] = None, torch.tensor([True])
+    fi = fast_inputs_without_mid(p)
     with torch.no_grad():
         a = p.stage_forward("fast", fi)
         fi.streams["proprio"][0, -1, 1:4] += torch.tensor([0.01, -0.02, 0.03])
