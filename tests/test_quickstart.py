@@ -15,7 +15,7 @@ from mrest.quickstart import QuickstartConfig, quickstart
 def test_quickstart_runs_end_to_end_and_reuses_finished_steps(tmp_path, capsys):
     cfg = QuickstartConfig(out=str(tmp_path / "qs"), episodes=2, workers=1, epochs=1,
                            eval_episodes_per_task=1, heldout_split=None,
-                           overrides=["train.steps_per_epoch=2"])
+                           overrides=["train.steps_per_epoch=2", "train.keypoint_scenes=4"])
     s = quickstart(cfg)
     assert s["vlm"]["backend"] == "mini" and s["vlm"]["pretrained"] is True
     assert s["data"]["episodes"] == 2 and s["data"]["reused"] is False

@@ -27,7 +27,7 @@ def test_train_on_three_coarse_episodes(tmp_path, clip_dir, coarse_data):
                "--vlm-path", str(clip_dir), "--set", "vlm.backend=hf-clip",
                "--set", "train.epochs=1", "--set", "train.steps_per_epoch=3",
                "--set", "train.batch_size=16", "--set", "policy.wrist_widths=8,16",
-               "--set", "policy.wrist_blocks=1,1"])
+               "--set", "policy.wrist_blocks=1,1", "--set", "train.keypoint_scenes=4"])
     assert rc == 0
     doc = json.loads((out / "checkpoint" / "policy.json").read_text())
     assert [s["streams"] for s in doc["stages"]] == [
@@ -74,7 +74,8 @@ def test_training_with_keypoint_losses_saves_a_loadable_policy(tmp_path, coarse_
     cfg = apply_overrides(preset("cpu"), [
         "vlm.backend=mini", "train.epochs=1", "train.steps_per_epoch=3", "train.batch_size=32",
         "policy.target_token=true", "policy.goal_token=true", "policy.wrist_keypoint=true",
-        "train.keypoint_loss_weight=1.0", "policy.wrist_widths=8,16", "policy.wrist_blocks=1,1"])
+        "train.keypoint_loss_weight=1.0", "policy.wrist_widths=8,16", "policy.wrist_blocks=1,1",
+        "train.keypoint_scenes=4"])
     res = train(cfg, coarse_data, tmp_path / "run", quiet=True, progress=False)
     from mrest.train.checkpoint import load_policy
 

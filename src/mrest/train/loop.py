@@ -78,11 +78,15 @@ def fit_to_data(cfg: Config, policy: MResTPolicy, tdata: TrainData) -> None:
     policy.keypoint_loss_weight = cfg.train.keypoint_loss_weight
 
 
-def keypoint_scenes(cfg: Config, policy: MResTPolicy, ds: Dataset, quiet: bool
-                    ) -> KeypointScenes | None:
-    """The static keypoint scenes of ``train.keypoint_scenes`` (None when off)."""
+def keypoint_scenes(cfg: Config, policy: MResTPolicy, ds: Dataset, tdata: TrainData,
+                    quiet: bool) -> KeypointScenes | None:
+    """The static keypoint scenes of ``train.keypoint_scenes`` (None when off, or when the
+    data's episodes carry no keypoint labels: their suite does not describe its scenes)."""
     t = cfg.train
     if t.keypoint_scenes <= 0 or t.keypoint_loss_weight <= 0 or policy.keypoint_head is None:
+        return None
+    if not bool(tdata.keypoint_table(policy.tp_stream)[1].any()):
+        _log("no keypoint labels in the data's episodes: static keypoint scenes skipped", quiet)
         return None
     t0 = time.perf_counter()
     scenes = build_keypoint_scenes(policy, ds, t.keypoint_scenes, seed=t.seed)
@@ -169,7 +173,7 @@ def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = True,
     policy.to(t.device)
     cache = open_cache(cfg, out, ds, policy, tdata, quiet)
     preload_images(cfg, policy, tdata, cache, quiet)
-    scenes = keypoint_scenes(cfg, policy, ds, quiet)
+    scenes = keypoint_scenes(cfg, policy, ds, tdata, quiet)
     scene_rng = torch.Generator().manual_seed(t.seed)
 
     steps_per_epoch = t.steps_per_epoch or len(
