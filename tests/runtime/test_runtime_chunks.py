@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 import torch
 
 from mrest.cli import main
@@ -39,12 +40,24 @@ def test_the_stepper_steps_through_a_chunk_between_fast_ticks(tiny_chunked_run):
     assert not np.allclose(got[0], got[1])  # the entries differ: it is not one action repeated
 
 
-def test_run_replay_drives_a_chunking_policy(tiny_chunked_run, tmp_path, capsys):
+@pytest.mark.parametrize("PRECISION", ["fp32", "auto"])
+def test_run_replay_drives_a_chunking_policy(tiny_chunked_run, tmp_path, capsys, PRECISION):
+    """The blended action, not the chunk, reaches the robot (the executor refuses an action
+    of another size than the policy's action stream, which would trip the run)."""
     ckpt, data, clip = tiny_chunked_run
     out = tmp_path / "out"
     rc = main(["run", "--checkpoint", str(ckpt), "--robot", "replay", "--data", str(data),
                "--duration", "1.0", "--out", str(out), "--vlm-path", str(clip),
-               "--stale-periods", "50", "--max-misses", "1000", "--precision", "fp32"])
+               "--stale-periods", "50", "--max-misses", "1000", "--precision", PRECISION])
     assert rc == 0, capsys.readouterr().err
     m = json.loads((out / "metrics.json").read_text())
     assert m["trip"] is None and m["stages"]["fast"]["ticks"] > 20
+
+
+def test_a_precision_wrapper_keeps_the_chunk_blending(tiny_chunked_run):
+    from mrest.runtime.precision import PrecisionConfig, PrecisionPolicy
+
+    ckpt, _, _ = tiny_chunked_run
+    policy = load_policy(ckpt).eval()
+    wrapped = PrecisionPolicy(policy, PrecisionConfig(precision="fp32"))
+    assert wrapped.chunk_blend == policy.chunk_blend is not None

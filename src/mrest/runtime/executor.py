@@ -41,7 +41,7 @@ from mrest.runtime.scheduling import frozen_heap, lower_thread_priority, realtim
 from mrest.runtime.stepper import NonFiniteOutput, PolicyStepper, action_to_numpy
 from mrest.runtime.watchdog import Trip, Watchdog, WatchdogConfig
 from mrest.schedule import num_ticks, tick_time_ns
-from mrest.streams import StageSpec
+from mrest.streams import StageSpec, StreamKind
 
 
 @dataclass(frozen=True)
@@ -138,6 +138,10 @@ class Executor:
                                      instruction)
         self.stepper = PolicyStepper(self.policy, robot.stream_specs, stages, instruction,
                                      self.config.buffer_seconds, check_finite=True)
+        acts = [sp.shape for sp in policy.streams.values() if sp.kind == StreamKind.ACTION]
+        self._action_size = int(np.prod(acts[0])) if len(acts) == 1 else None
+        """Elements of one action (the policy's action stream); anything else never reaches
+        the robot (e.g. an action chunk that a wrapper failed to blend)."""
         self.stages = stages
         self.metrics = RunMetrics({s.name: s.rate_hz for s in stages}, stages[-1].name)
         self.watchdog = Watchdog(self.config.watchdog, self.stepper.streams,
@@ -173,6 +177,10 @@ class Executor:
                               else self.stepper.action_at(newest.avail_ns, newest.tick_ns))
                     if not np.isfinite(action).all():  # e.g. overflow in the float32 cast
                         raise NonFiniteOutput(spec.name, k)
+                    if self._action_size is not None and action.size != self._action_size:
+                        raise ValueError(f"stage {spec.name!r} gave an action of "
+                                         f"{action.size} values, the policy's action stream "
+                                         f"has {self._action_size}")
                     self.robot.apply_action(action, self.clock.now_ns())
             except NonFiniteOutput as e:  # rejected, counted, never sent: hold and report
                 self.metrics.add_nonfinite(spec.name)

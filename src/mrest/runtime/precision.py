@@ -262,6 +262,11 @@ class PrecisionPolicy:
     def reset(self) -> None:
         self.policy.reset()
 
+    @property
+    def chunk_blend(self) -> Any:
+        """The wrapped policy's action-chunk blending (None when it returns actions)."""
+        return getattr(self.policy, "chunk_blend", None)
+
     def stage_forward(self, stage: str, inputs: StageInputs) -> Any:
         if stage not in self.managed or self.dtype == torch.float32:
             return self.policy.stage_forward(stage, inputs)
