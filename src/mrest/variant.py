@@ -151,6 +151,7 @@ def run_variant(cfg: VariantConfig) -> list[str]:
 def table_row(cfg: VariantConfig, demos: int, train_min: float, split: str, successes: int,
               episodes: int) -> str:
     from mrest.eval.stats import format_rate
+    from mrest.runtime.precision import cpu_model
 
     sets = " ".join(f"`{o}`" for o in cfg.overrides) or "-"
     return (f"| {cfg.name} | {cfg.train_seed} | {demos} | {train_min:.1f} | {split} | "
@@ -168,16 +169,3 @@ def append_rows(path: Path, rows: list[str]) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(head + END + tail)
     tmp.replace(path)
-
-
-def cpu_model() -> str:
-    """The CPU model name (``/proc/cpuinfo``), for every recorded figure."""
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    import platform
-
-    return platform.processor() or "unknown CPU"

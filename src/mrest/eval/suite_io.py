@@ -79,8 +79,8 @@ def make_env(suite: str, task: str, split: str, env_kwargs: Mapping[str, Any] | 
 def recorded_appearance(suite: str, task_config: Mapping[str, Any] | None) -> dict[str, Any]:
     """Env kwargs that make evaluation draw the scene as the training data was drawn: the
     suite's ``appearance_keys`` taken from the ``task_config`` a checkpoint recorded."""
-    keys = getattr(_env_class(suite_info(suite)), "appearance_keys", ())
-    return {k: task_config[k] for k in keys if task_config and k in task_config}
+    suite_info(suite)  # an unknown suite is a UserError here
+    return _registry().appearance_kwargs(suite, dict(task_config or {}))
 
 
 def check_streams(policy_streams: Mapping[str, StreamSpec], stages: tuple[StageSpec, ...],

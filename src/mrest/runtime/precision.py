@@ -117,6 +117,11 @@ def _cpuinfo() -> tuple[str, set[str]]:
     return model or platform.processor() or platform.machine(), flags
 
 
+def cpu_model() -> str:
+    """This machine's CPU model name (recorded beside every measured figure)."""
+    return _cpuinfo()[0]
+
+
 def cpu_bf16_support() -> dict[str, Any]:
     """What this CPU offers for bf16: its model, the cpuinfo flags that matter and what
     torch/oneDNN report."""
