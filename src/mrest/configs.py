@@ -166,6 +166,10 @@ class TrainConfig:
     """Where the feature cache lives; None = ``<out>/feature_cache``."""
     gripper_loss_weight: float = 1.0
     """Weight of the gripper classification loss (when the gripper is discrete)."""
+    action_loss: str = "mse"
+    """Loss on the normalised continuous action dimensions: "mse" (the paper's BC) or "l1"
+    (ACT's choice: the median instead of the mean of the labels seen in one state, so
+    "wait" and "move on" are not averaged into a crawl)."""
     keypoint_loss_weight: float = 0.0
     """Weight of the auxiliary loss on the keypoint tokens' world (x, y): the named object's
     start position and its goal, from each episode's privileged metadata (training only; the
@@ -425,11 +429,17 @@ def config_errors(cfg: Config) -> list[str]:
     elif cfg.vlm.backend not in VLM_BACKENDS and not _registered_backend(cfg.vlm.backend):
         errors.append(f"vlm.backend {cfg.vlm.backend!r} is unknown; choose from "
                       f"{', '.join(VLM_BACKENDS)} (or register one in mrest.models.vlm)")
+    if t.action_loss not in ACTION_LOSSES:
+        errors.append(f"train.action_loss {t.action_loss!r} is unknown; choose from "
+                      f"{', '.join(ACTION_LOSSES)}")
     if not DEVICE_PATTERN.fullmatch(str(t.device)):
         errors.append(f"train.device {t.device!r} is not a torch device name (cpu, cuda, "
                       "cuda:N, mps)")
     return errors
 
+
+ACTION_LOSSES = ("mse", "l1")
+"""``train.action_loss`` names."""
 
 DEVICE_PATTERN = re.compile(r"cpu|cuda(:\d+)?|mps|xpu(:\d+)?")
 """Device names ``train.device`` accepts (whether it exists is checked at training time)."""

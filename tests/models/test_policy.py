@@ -301,3 +301,18 @@ def test_target_relative_labels_convert_back_to_the_recorded_moves():
     np.testing.assert_array_equal(rel[:, 3], action[:, 3])  # the gripper is untouched
     far = target_relative_actions(action + [1.0, 0, 0, 0], action_t, proprio, proprio_t, lead)
     assert np.all(far[:, 0] == 0.04)  # clipped to the suite's lead limit
+
+
+def test_l1_action_loss_is_the_mean_absolute_error_of_normalised_actions(tiny_clip_dir):
+    p = make_policy(tiny_clip_dir)
+    batch = random_train_batch(INSTR)
+    p.normalizer.fit({"force_torque": np.random.randn(50, 6), "proprio": np.random.randn(50, 4),
+                      "action": batch.action.numpy()}, action="action")
+    raw = torch.randn(batch.action.shape[0], p.horizon * p.action_dim)
+    p.action_loss = "l1"
+    _, info = p.bc_loss(raw, batch.action)
+    target = p.normalizer.normalize(p.action_stream, batch.action.float())
+    cont = [i for i in range(p.action_dim) if i != p.normalizer.discrete_gripper]
+    expected = (raw[:, cont] - target[:, cont]).abs().mean()
+    assert "loss_mse" not in info
+    assert info["loss_l1"] == pytest.approx(float(expected), rel=1e-5)

@@ -203,6 +203,8 @@ class MResTPolicy(nn.Module):
         self._text_cache: dict[str, torch.Tensor] = {}
         self.gripper_loss_weight = 1.0
         """Weight of the discrete-gripper BCE term in :meth:`bc_loss`."""
+        self.action_loss = "mse"
+        """Loss on the continuous action dimensions in :meth:`bc_loss`: "mse" or "l1"."""
         self.keypoint_loss_weight = 0.0
         """Weight of the auxiliary keypoint loss in :meth:`forward` (needs labels)."""
 
@@ -504,7 +506,8 @@ class MResTPolicy(nn.Module):
 
     def bc_loss(self, raw: torch.Tensor, action: torch.Tensor,
                 valid: torch.Tensor | None = None) -> tuple[torch.Tensor, dict[str, float]]:
-        """MSE on normalised continuous dims + BCE on a discrete gripper.
+        """MSE (or L1, ``action_loss``) on normalised continuous dims + BCE on a discrete
+        gripper.
 
         raw (B, H * A); action (B, A) or (B, H, A) labels; valid (B, H) marks the chunk
         entries that lie inside their episode (the rest are left out of the loss)."""
@@ -530,9 +533,14 @@ class MResTPolicy(nn.Module):
             info["loss_gripper"] = float(g_loss.detach())
             info["gripper_acc"] = float(((raw[:, gi] > 0).float() == g_target).float().mean())
         if cont.any():
-            mse = F.mse_loss(raw[:, cont], target[:, cont])
-            loss = loss + mse
-            info["loss_mse"] = float(mse.detach())
+            if self.action_loss == "l1":
+                l1 = F.l1_loss(raw[:, cont], target[:, cont])
+                loss = loss + l1
+                info["loss_l1"] = float(l1.detach())
+            else:
+                mse = F.mse_loss(raw[:, cont], target[:, cont])
+                loss = loss + mse
+                info["loss_mse"] = float(mse.detach())
         info["loss"] = float(loss.detach())
         return loss, info
 

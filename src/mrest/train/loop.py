@@ -75,6 +75,7 @@ def fit_to_data(cfg: Config, policy: MResTPolicy, tdata: TrainData) -> None:
         k = policy.n_keypoints
         policy.keypoint_head.fit_centre(xy[:, :k], valid[:, :k])
     policy.gripper_loss_weight = cfg.train.gripper_loss_weight
+    policy.action_loss = cfg.train.action_loss
     policy.keypoint_loss_weight = cfg.train.keypoint_loss_weight
 
 
