@@ -244,7 +244,8 @@ def preset(name: str) -> Config:
             # one intra-op thread: on a busy 2-core box two threads ran ~14x slower (spinning
             # OpenMP workers), and at these sizes a second thread gains little when idle
             # keypoint tokens + their auxiliary loss: with a few hundred demonstrations the
-            # paper's architecture never learned to find the named object (docs/benchmarks.md)
+            # paper's architecture never learned to find the named object
+            # (docs/benchmarks-history.md)
             train=TrainConfig(epochs=8, batch_size=64, lr=1e-3, warmup_epochs=1.0,
                               steps_per_epoch=None, log_every_steps=20, num_threads=1,
                               keypoint_loss_weight=1.0, keypoint_scenes=3000),
