@@ -35,11 +35,11 @@ import numpy as np
 import torch
 
 import mrest.envs  # noqa: F401  (MUJOCO_GL before mujoco)
-from mrest.eval.checkpoint_io import document_task_config, read_checkpoint
+from mrest.checkpoints.identity import document_task_config, read_checkpoint
+from mrest.checkpoints.store import load_policy
 from mrest.eval.rollout import run_episode as rollout_episode
 from mrest.eval.seeds import episode_seed
 from mrest.eval.suite_io import make_env, recorded_appearance
-from mrest.train.checkpoint import load_policy
 
 XY_TOLERANCE_M = 0.01
 Z_TOLERANCE_M = 0.015

@@ -25,8 +25,8 @@ import numpy as np
 import torch
 
 import mrest.envs  # noqa: F401  (MUJOCO_GL before mujoco)
+from mrest.checkpoints.store import load_policy
 from mrest.data.store import Dataset
-from mrest.train.checkpoint import load_policy
 from mrest.train.data import TrainData
 
 

@@ -173,15 +173,15 @@ def test_the_quickstart_probe_of_the_issue(tmp_path, capsys):
 
 
 def test_resume_names_the_config_difference(world, tmp_path):
+    from mrest.checkpoints.store import CheckpointError
     from mrest.configs import Config, apply_overrides
-    from mrest.errors import UserError
     from mrest.train.loop import train
 
     run = tmp_path / "run"
     shutil.copytree(world["root"] / "run", run)
     doc = json.loads((run / "checkpoint" / "policy.json").read_text())
     cfg = apply_overrides(Config.from_dict(doc["config"]), ["policy.width=64"])
-    with pytest.raises(UserError, match=r"policy\.width: 32 -> 64.*--no-resume"):
+    with pytest.raises(CheckpointError, match=r"policy\.width: 32 -> 64.*--no-resume"):
         train(cfg, world["data"], run, quiet=True)
     more = apply_overrides(Config.from_dict(doc["config"]), ["train.epochs=2"])
     from mrest.train.loop import check_resume

@@ -1,16 +1,21 @@
-"""The dispatcher's shared option parsing."""
+"""The dispatcher: a bad option (UserError) or bad input a library layer refused (InputError)
+is one line on stderr and exit code 2."""
 
 from __future__ import annotations
 
 import pytest
 
-from mrest.cli import UserError, parse_stage_values
+from mrest import cli
+from mrest.errors import ConfigError, UserError
 
 
-def test_parse_stage_values_reads_assignments_and_names_bad_items():
-    positive = lambda v: v > 0  # noqa: E731
-    assert parse_stage_values(["fast=200", "mid=20.5"], "--rate", "STAGE=HZ", positive) == {
-        "fast": 200.0, "mid": 20.5}
-    for bad in ("fast", "=5", "fast=abc", "fast=0"):
-        with pytest.raises(UserError, match=rf"--rate '{bad}': expected STAGE=HZ"):
-            parse_stage_values([bad], "--rate", "STAGE=HZ", positive)
+@pytest.mark.parametrize("error", [UserError("--x must be >= 1"), ConfigError("--x must be >= 1")])
+def test_user_and_library_errors_print_one_line_and_exit_2(monkeypatch, capsys, error):
+    def fail(args):
+        raise error
+
+    parser = cli.build_parser()
+    monkeypatch.setattr(cli, "build_parser", lambda: parser)
+    parser.set_defaults(func=fail, command="data")
+    assert cli.main([]) == 2
+    assert capsys.readouterr().err == "mrest data: error: --x must be >= 1\n"

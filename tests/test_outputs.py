@@ -6,9 +6,9 @@ import json
 
 import pytest
 
-from mrest.errors import UserError
 from mrest.outputs import (
     MARKER,
+    OutputPathError,
     check_output_dir,
     check_output_file,
     claim_output_dir,
@@ -34,16 +34,16 @@ def test_claim_marks_a_new_dir_and_accepts_it_again(tmp_path):
 
 def test_user_dirs_are_refused_for_writing_and_never_deleted(tmp_path):
     d = _user_dir(tmp_path)
-    with pytest.raises(UserError, match="not made by mrest"):
+    with pytest.raises(OutputPathError, match="not made by mrest"):
         check_output_dir(d, "eval")
-    with pytest.raises(UserError, match="refusing to delete"):
+    with pytest.raises(OutputPathError, match="refusing to delete"):
         remove_output_dir(d, "quickstart")
     assert (d / "precious.txt").read_text() == "x" and (d / "sub").is_dir()
 
 
 def test_remove_needs_the_same_kind_of_marker(tmp_path):
     d = claim_output_dir(tmp_path / "run", "train")
-    with pytest.raises(UserError, match="'train' output"):
+    with pytest.raises(OutputPathError, match="'train' output"):
         remove_output_dir(d, "quickstart")
     assert d.is_dir()
     q = claim_output_dir(tmp_path / "qs", "quickstart")
@@ -62,22 +62,22 @@ def test_outputs_written_before_the_marker_are_still_writable_but_not_deletable(
     (d / "eval.json").write_text(json.dumps({}))
     (d / "eval.md").write_text("")
     assert check_output_dir(d, "eval") == d
-    with pytest.raises(UserError, match="not made by mrest"):
+    with pytest.raises(OutputPathError, match="not made by mrest"):
         remove_output_dir(d, "eval")
 
 
 def test_files_and_bad_parents(tmp_path):
     f = tmp_path / "file"
     f.write_text("x")
-    with pytest.raises(UserError, match="is a file"):
+    with pytest.raises(OutputPathError, match="is a file"):
         check_output_dir(f, "eval")
-    with pytest.raises(UserError, match="is a file"):
+    with pytest.raises(OutputPathError, match="is a file"):
         check_output_dir(f / "sub", "eval")
-    with pytest.raises(UserError, match="is a directory"):
+    with pytest.raises(OutputPathError, match="is a directory"):
         check_output_file(tmp_path, "--json")
-    with pytest.raises(UserError, match="does not exist"):
+    with pytest.raises(OutputPathError, match="does not exist"):
         check_output_file(tmp_path / "no" / "x.mp4", "--out")
-    with pytest.raises(UserError, match="ending in"):
+    with pytest.raises(OutputPathError, match="ending in"):
         check_output_file(tmp_path / "x.txt", "--out", suffixes=(".mp4",))
     made = check_output_file(tmp_path / "new" / "b.json", "--json", make_parent=True)
     assert made.parent.is_dir()

@@ -6,7 +6,15 @@ import json
 
 import pytest
 
-from mrest.streams import StageSpec, StreamKind, StreamSpec, validate_stages, with_latencies
+from mrest.errors import ConfigError
+from mrest.streams import (
+    StageSpec,
+    StreamKind,
+    StreamSpec,
+    parse_stage_values,
+    validate_stages,
+    with_latencies,
+)
 
 
 def test_stream_spec_round_trips_through_json():
@@ -54,3 +62,12 @@ def test_with_latencies_sets_only_named_stages():
     assert out[0].latency_ns == 120_000_000 and out[1].latency_s == 0.0
     with pytest.raises(ValueError, match="unknown"):
         with_latencies(stages, {"nope": 1.0})
+
+
+def test_parse_stage_values_reads_assignments_and_names_bad_items():
+    positive = lambda v: v > 0  # noqa: E731
+    assert parse_stage_values(["fast=200", "mid=20.5"], "--rate", "STAGE=HZ", positive) == {
+        "fast": 200.0, "mid": 20.5}
+    for bad in ("fast", "=5", "fast=abc", "fast=0"):
+        with pytest.raises(ConfigError, match=rf"--rate '{bad}': expected STAGE=HZ"):
+            parse_stage_values([bad], "--rate", "STAGE=HZ", positive)

@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import math
 import sys
-from collections.abc import Callable, Sequence
 
-from mrest.errors import UserError  # re-exported: ``from mrest.cli import UserError``
+from mrest.errors import USER_ERRORS, UserError
+
+__all__ = ["COMMANDS", "UserError", "build_parser", "main"]  # UserError: for the commands
 
 COMMANDS: dict[str, str] = {
     "train": "mrest.train.cli",
@@ -29,26 +29,6 @@ COMMANDS: dict[str, str] = {
     "collect": "mrest.envs.commands",
     "replay": "mrest.envs.replay",
 }
-
-
-def parse_stage_values(items: Sequence[str], flag: str, expected: str,
-                       ok: Callable[[float], bool]) -> dict[str, float]:
-    """Parse repeated ``STAGE=NUMBER`` options (``--rate fast=200``, ``--latency-ms slow=120``).
-
-    An item without ``=``, with an empty stage, or whose number is not ``ok`` raises
-    :class:`UserError` naming the flag, the item and ``expected``.
-    """
-    out: dict[str, float] = {}
-    for item in items:
-        stage, sep, text = item.partition("=")
-        try:
-            value = float(text)
-        except ValueError:
-            value = math.nan
-        if not sep or not stage or not ok(value):
-            raise UserError(f"{flag} {item!r}: expected {expected}")
-        out[stage] = value
-    return out
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -73,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         return int(args.func(args) or 0)
-    except UserError as e:
+    except USER_ERRORS as e:  # a bad option, or bad input a library layer refused
         print(f"mrest {args.command}: error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -16,7 +16,7 @@ report, a runtime run, a pretrained VLM) gets a small marker file, :data:`MARKER
 * :func:`check_output_file` (``--json PATH``, ``replay --out x.mp4``): the path must not be a
   directory and its parent must exist.
 
-Nothing here imports more than the standard library.
+Nothing here imports more than the standard library (and :mod:`mrest.errors`).
 """
 
 from __future__ import annotations
@@ -28,7 +28,13 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
-from mrest.errors import UserError
+from mrest.errors import InputError
+
+
+class OutputPathError(InputError):
+    """An output path mrest may not write to (or delete): the message names the flag, the path
+    and what to do."""
+
 
 MARKER = ".mrest-output"
 """Name of the marker file in every output directory mrest makes."""
@@ -76,23 +82,24 @@ def _check_parents(path: Path, flag: str) -> None:
     for parent in path.parents:
         if parent.exists():
             if not parent.is_dir():
-                raise UserError(f"{flag} {str(path)!r}: {str(parent)!r} is a file, not a "
-                                "directory")
+                raise OutputPathError(f"{flag} {str(path)!r}: {str(parent)!r} is a file, not a "
+                                      "directory")
             return
 
 
 def check_output_dir(path: str | os.PathLike, kind: str, flag: str = "--out") -> Path:
-    """Refuse (:class:`~mrest.errors.UserError`) an output directory mrest may not write into:
+    """Refuse (:class:`OutputPathError`) an output directory mrest may not write into:
     a file, or a non-empty directory without mrest's marker (see the module docstring)."""
     p = Path(path)
     if p.exists() and not p.is_dir():
-        raise UserError(f"{flag} {str(p)!r} is a file, not a directory; pass a directory path")
+        raise OutputPathError(f"{flag} {str(p)!r} is a file, not a directory; pass a directory "
+                              "path")
     if not p.exists():
         _check_parents(p, flag)
         return p
     if read_marker(p) is None and any(p.iterdir()) and not _legacy(p, kind):
-        raise UserError(f"{flag} {str(p)!r} is not empty and was not made by mrest (no {MARKER} "
-                        f"in it); pass a new or empty directory")
+        raise OutputPathError(f"{flag} {str(p)!r} is not empty and was not made by mrest (no "
+                              f"{MARKER} in it); pass a new or empty directory")
     return p
 
 
@@ -134,17 +141,20 @@ def remove_output_dir(path: str | os.PathLike, kind: str, flag: str = "--out",
     if not p.exists():
         return
     if not p.is_dir():
-        raise UserError(f"{flag} {str(p)!r} is a file, not a directory; pass a directory path")
+        raise OutputPathError(f"{flag} {str(p)!r} is a file, not a directory; pass a directory "
+                              "path")
     if not any(p.iterdir()):
         p.rmdir()
         return
     marker = read_marker(p)
     if marker is None:
-        raise UserError(f"{flag} {str(p)!r} was not made by mrest (no {MARKER} in it): refusing "
-                        f"to delete it{hint}; pass a new directory or remove it yourself")
+        raise OutputPathError(f"{flag} {str(p)!r} was not made by mrest (no {MARKER} in it): "
+                              f"refusing to delete it{hint}; pass a new directory or remove it "
+                              "yourself")
     if marker.get("kind") != kind:
-        raise UserError(f"{flag} {str(p)!r} holds a {marker.get('kind')!r} output of mrest, not "
-                        f"a {kind!r} one: refusing to delete it{hint}; pass another directory")
+        raise OutputPathError(f"{flag} {str(p)!r} holds a {marker.get('kind')!r} output of mrest, "
+                              f"not a {kind!r} one: refusing to delete it{hint}; pass another "
+                              "directory")
     shutil.rmtree(p)
 
 
@@ -155,17 +165,17 @@ def check_output_file(path: str | os.PathLike, flag: str,
     e.g. ``(".mp4", ".gif")``)."""
     p = Path(path)
     if p.is_dir():
-        raise UserError(f"{flag} {str(p)!r} is a directory; pass a file path")
+        raise OutputPathError(f"{flag} {str(p)!r} is a directory; pass a file path")
     parent = p.parent
     if make_parent:
         _check_parents(p, flag)
         parent.mkdir(parents=True, exist_ok=True)
     if not parent.is_dir():
         what = "is a file" if parent.exists() else "does not exist"
-        raise UserError(f"{flag} {str(p)!r}: the directory {str(parent)!r} {what}; create it "
-                        "first or pass another path")
+        raise OutputPathError(f"{flag} {str(p)!r}: the directory {str(parent)!r} {what}; create it "
+                              "first or pass another path")
     if suffixes is not None:
         ok = tuple(suffixes)
         if not p.name.lower().endswith(ok):
-            raise UserError(f"{flag} {str(p)!r}: expected a file ending in {', '.join(ok)}")
+            raise OutputPathError(f"{flag} {str(p)!r}: expected a file ending in {', '.join(ok)}")
     return p

@@ -8,11 +8,15 @@ these specs, so N suites and M methods cost N + M code.
 
 from __future__ import annotations
 
+import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Any
 
 import numpy as np
+
+from mrest.errors import ConfigError
 
 NS_PER_S = 1_000_000_000
 
@@ -172,6 +176,26 @@ def with_latencies(stages: tuple[StageSpec, ...], latency_s: dict[str, float]
     if unknown:
         raise ValueError(f"latency given for unknown stages {sorted(unknown)}")
     return tuple(replace(s, latency_s=latency_s.get(s.name, s.latency_s)) for s in stages)
+
+
+def parse_stage_values(items: Sequence[str], flag: str, expected: str,
+                       ok: Callable[[float], bool]) -> dict[str, float]:
+    """Parse repeated ``STAGE=NUMBER`` settings (``--rate fast=200``, ``--latency-ms slow=120``).
+
+    An item without ``=``, with an empty stage, or whose number is not ``ok`` raises
+    :class:`~mrest.errors.ConfigError` naming the flag, the item and ``expected``.
+    """
+    out: dict[str, float] = {}
+    for item in items:
+        stage, sep, text = item.partition("=")
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not sep or not stage or not ok(value):
+            raise ConfigError(f"{flag} {item!r}: expected {expected}")
+        out[stage] = value
+    return out
 
 
 @dataclass(frozen=True)

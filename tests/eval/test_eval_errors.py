@@ -1,4 +1,5 @@
-"""Bad input gets a clear UserError (exit code 2 from the CLI) naming what is wrong."""
+"""Bad input gets a clear error of the layer that found it (a suite, checkpoint or setting
+error; exit code 2 from the CLI) naming what is wrong."""
 
 from __future__ import annotations
 
@@ -9,7 +10,10 @@ import pytest
 from reach_env import SUITE
 from staged_convnet import StagedConvNet, coarse_like_streams, default_stages
 
-from mrest.cli import UserError, main
+from mrest.checkpoints.format import CheckpointError
+from mrest.cli import main
+from mrest.errors import ConfigError
+from mrest.eval.errors import SuiteError
 from mrest.eval.evaluate import evaluate
 from mrest.eval.latency import resolve_latency
 from mrest.streams import StageSpec, StreamKind, StreamSpec
@@ -31,29 +35,29 @@ def depth_policy():
 
 
 def test_unknown_suite_and_split():
-    with pytest.raises(UserError, match="unknown suite 'nope'.*reach-test"):
+    with pytest.raises(SuiteError, match="unknown suite 'nope'.*reach-test"):
         _eval(small_image_policy, suite="nope")
-    with pytest.raises(UserError, match="unknown split 'test'.*heldout-visual"):
+    with pytest.raises(SuiteError, match="unknown split 'test'.*heldout-visual"):
         _eval(small_image_policy, split="test")
 
 
 def test_streams_with_other_shapes_or_missing_are_refused():
-    with pytest.raises(UserError, match=r"third_person_rgb.*\[16, 16, 3\].*\[32, 32, 3\]"):
+    with pytest.raises(SuiteError, match=r"third_person_rgb.*\[16, 16, 3\].*\[32, 32, 3\]"):
         _eval(small_image_policy)
-    with pytest.raises(UserError, match="'depth' is not provided by the suite"):
+    with pytest.raises(SuiteError, match="'depth' is not provided by the suite"):
         _eval(depth_policy)
 
 
 def test_missing_checkpoint_file(tmp_path):
-    with pytest.raises(UserError, match="does not exist"):
+    with pytest.raises(CheckpointError, match="does not exist"):
         _eval(str(tmp_path / "nowhere"))
     (tmp_path / "empty").mkdir()
-    with pytest.raises(UserError, match="no mrest checkpoint"):
+    with pytest.raises(CheckpointError, match="no mrest checkpoint"):
         _eval(str(tmp_path / "empty"))
 
 
 def test_checkpoint_of_another_suite(synthetic_checkpoint):
-    with pytest.raises(UserError, match="trained on suite 'synthetic', not 'reach-test'"):
+    with pytest.raises(SuiteError, match="trained on suite 'synthetic', not 'reach-test'"):
         _eval(str(synthetic_checkpoint))
 
 
@@ -63,16 +67,16 @@ def test_checkpoint_whose_streams_the_suite_lacks(synthetic_checkpoint, tmp_path
     doc = json.loads((ck / "policy.json").read_text())
     doc["suite"]["name"] = SUITE  # claims the suite, but was trained on proprio (8,)
     (ck / "policy.json").write_text(json.dumps(doc))
-    with pytest.raises(UserError, match=r"proprio.*\[8\].*\[4\]"):
+    with pytest.raises(SuiteError, match=r"proprio.*\[8\].*\[4\]"):
         _eval(str(ck))
 
 
 def test_latency_inputs():
-    with pytest.raises(UserError, match="STAGE=MILLISECONDS"):
+    with pytest.raises(ConfigError, match="STAGE=MILLISECONDS"):
         resolve_latency(["slow:120"])
-    with pytest.raises(UserError, match="unknown stages \\['vlm'\\]"):
+    with pytest.raises(ConfigError, match="unknown stages \\['vlm'\\]"):
         _eval(lambda: StagedConvNet(), latency=resolve_latency(["vlm=5"]))
-    with pytest.raises(UserError, match="does not exist"):
+    with pytest.raises(ConfigError, match="does not exist"):
         resolve_latency(profile="/nonexistent/metrics.json")
 
 

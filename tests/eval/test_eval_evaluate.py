@@ -68,7 +68,7 @@ def test_parallel_workers_match_one_worker(tmp_path):
 
 
 def test_evaluation_draws_the_scene_as_the_training_data_recorded():
-    from mrest.eval.checkpoint_io import document_task_config
+    from mrest.checkpoints.identity import document_task_config
     from mrest.eval.suite_io import recorded_appearance
 
     doc = {"suite": {"name": "coarse", "task_config": {

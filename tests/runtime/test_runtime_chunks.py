@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import torch
 
+from mrest.checkpoints.store import load_policy
 from mrest.cli import main
 from mrest.data.store import Dataset
 from mrest.runtime.stepper import PolicyStepper
-from mrest.train.checkpoint import load_policy
 
 torch.set_num_threads(1)
 

@@ -31,8 +31,8 @@ def poison(module: torch.nn.Module, name: str) -> None:
 
 @pytest.fixture(scope="module")
 def poisoned_checkpoint(runtime_checkpoint, tmp_path_factory):
+    from mrest.checkpoints.store import load_policy, save_checkpoint
     from mrest.configs import Config
-    from mrest.train.checkpoint import load_policy, save_checkpoint
 
     ckpt, data, clip = runtime_checkpoint
     policy = load_policy(ckpt, vlm_path=str(clip))

@@ -103,7 +103,7 @@ def test_modules_run_by_an_fp32_stage_stay_fp32_and_norms_stay_fp32() -> None:
 
 def test_real_policy_bf16_close_to_fp32(runtime_checkpoint) -> None:
     """The trained MResT policy through the path ``mrest run --precision bf16`` takes."""
-    from mrest.train.checkpoint import load_policy
+    from mrest.checkpoints.store import load_policy
 
     ckpt, _data, clip = runtime_checkpoint
     ref = load_policy(ckpt, vlm_path=str(clip))

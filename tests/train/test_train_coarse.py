@@ -38,7 +38,7 @@ def test_train_on_three_coarse_episodes(tmp_path, clip_dir, coarse_data):
 
     assert load_file(str(out / "checkpoint" / "policy.safetensors"))
     torch.load(out / "checkpoint" / "resume.pt", weights_only=True)
-    from mrest.train.checkpoint import load_policy
+    from mrest.checkpoints.store import load_policy
 
     p = load_policy(out)
     assert p.normalizer.discrete_gripper == 3
@@ -77,7 +77,7 @@ def test_training_with_keypoint_losses_saves_a_loadable_policy(tmp_path, coarse_
         "train.keypoint_loss_weight=1.0", "policy.wrist_widths=8,16", "policy.wrist_blocks=1,1",
         "train.keypoint_scenes=4"])
     res = train(cfg, coarse_data, tmp_path / "run", quiet=True, progress=False)
-    from mrest.train.checkpoint import load_policy
+    from mrest.checkpoints.store import load_policy
 
     p = load_policy(res.checkpoint)
     assert p.n_keypoints == 2 and p.wrist_offset is not None

@@ -9,10 +9,10 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
+from mrest.checkpoints.store import CheckpointError, load_policy, load_resume_state
 from mrest.cli import main
 from mrest.configs import apply_overrides
 from mrest.models.tiny import tiny_config
-from mrest.train.checkpoint import CheckpointError, load_policy, load_resume_state
 from mrest.train.loop import train
 
 

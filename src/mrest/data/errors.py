@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from mrest.errors import InputError
 
-class DatasetError(ValueError):
+
+class DatasetError(InputError):
     """A dataset is invalid, corrupted, or was used wrongly.
 
     The message names the dataset path, the episode and the stream whenever the problem belongs

@@ -18,15 +18,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mrest.cli import UserError
+from mrest.checkpoints.identity import PolicyIdentity, canonical_hash
+from mrest.errors import ConfigError
+from mrest.eval.errors import ResultsError, SuiteError
 from mrest.eval.latency import LatencySetting, check_stages
-from mrest.eval.policy_source import (
-    PolicyIdentity,
-    PolicySource,
-    canonical_hash,
-    identify,
-    load_policy,
-)
+from mrest.eval.policy_source import PolicySource, identify, load_policy
 from mrest.eval.rollout import EpisodeResult
 from mrest.eval.seeds import SEED_SETS, EpisodeJob, plan_episodes
 from mrest.eval.stats import wilson_interval
@@ -139,14 +135,14 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
     """
     latency = latency or LatencySetting()
     if episodes_per_task < 1:
-        raise UserError(f"--episodes-per-task must be >= 1, got {episodes_per_task}")
+        raise ConfigError(f"--episodes-per-task must be >= 1, got {episodes_per_task}")
     if workers < 1:
-        raise UserError(f"--workers must be >= 1, got {workers}")
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
     if seed_set not in SEED_SETS:
-        raise UserError(f"--seeds {seed_set!r}: choose from {list(SEED_SETS)}")
+        raise ConfigError(f"--seeds {seed_set!r}: choose from {list(SEED_SETS)}")
     if max_steps is not None and max_steps < 1:
-        raise UserError(f"--max-steps must be >= 1 (or left out: the suite's episode length), "
-                        f"got {max_steps}")
+        raise ConfigError(f"--max-steps must be >= 1 (or left out: the suite's episode length), "
+                          f"got {max_steps}")
     task_list = _select_tasks(suite_tasks(suite, split), tasks, suite)
     policy, ident = _prepare_policy(checkpoint, suite, workers)
     env_kwargs = {**recorded_appearance(suite, _trained_task_config(checkpoint, policy)),
@@ -156,8 +152,8 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
     out = Path(out_dir) if out_dir is not None else None
     bad_video = [i for i in video_episodes if not 0 <= i < len(jobs)]
     if bad_video:
-        raise UserError(f"--video-episodes {bad_video}: only {len(jobs)} episodes "
-                        f"(0..{len(jobs) - 1})")
+        raise ConfigError(f"--video-episodes {bad_video}: only {len(jobs)} episodes "
+                          f"(0..{len(jobs) - 1})")
     spec = WorkerSpec(suite, split, latency.seconds(), video_orders=frozenset(video_episodes),
                       video_dir=None if out is None or not video_episodes else str(out / "videos"),
                       max_steps=max_steps, env_kwargs=dict(env_kwargs or {}),
@@ -193,8 +189,8 @@ def _prepare_policy(source: PolicySource, suite: str, workers: int
     and its identity. A checkpoint's identity is read from its JSON first, so a wrong suite
     fails before anything heavy is loaded."""
     if isinstance(source, StagedPolicy) and workers > 1:
-        raise UserError("a live policy object can only be evaluated with workers=1; pass a "
-                        "checkpoint path or a picklable factory for parallel workers")
+        raise ConfigError("a live policy object can only be evaluated with workers=1; pass a "
+                          "checkpoint path or a picklable factory for parallel workers")
     if isinstance(source, str | Path):
         ident = identify(source)
         _check_suite(ident, suite)
@@ -206,7 +202,7 @@ def _prepare_policy(source: PolicySource, suite: str, workers: int
 def _trained_task_config(source: PolicySource, policy: StagedPolicy | None
                          ) -> dict[str, Any]:
     """The suite config recorded with the policy's training data ({} when none is known)."""
-    from mrest.eval.checkpoint_io import document_task_config, read_checkpoint
+    from mrest.checkpoints.identity import document_task_config, read_checkpoint
 
     if isinstance(source, str | Path):
         return document_task_config(read_checkpoint(Path(source))[1])
@@ -218,15 +214,15 @@ def _select_tasks(all_tasks: list[str], tasks: Sequence[str] | None, suite: str)
         return all_tasks
     unknown = [t for t in tasks if t not in all_tasks]
     if unknown:
-        raise UserError(f"unknown tasks {unknown} for suite {suite!r}; it has {all_tasks}")
+        raise SuiteError(f"unknown tasks {unknown} for suite {suite!r}; it has {all_tasks}")
     return list(tasks)
 
 
 def _check_suite(ident: PolicyIdentity, suite: str) -> None:
     if ident.suite is not None and ident.suite != suite:
-        raise UserError(f"checkpoint {ident.path or ident.method!r} was trained on suite "
-                        f"{ident.suite!r}, not {suite!r}; evaluate it with --suite "
-                        f"{ident.suite} or pass a checkpoint trained on {suite!r}")
+        raise SuiteError(f"checkpoint {ident.path or ident.method!r} was trained on suite "
+                         f"{ident.suite!r}, not {suite!r}; evaluate it with --suite "
+                         f"{ident.suite} or pass a checkpoint trained on {suite!r}")
 
 
 def _check_compatible(ident: PolicyIdentity, suite: str, task: str, split: str,
@@ -286,15 +282,15 @@ def write_results(result: EvalResult, out: Path) -> None:
 
 
 def load_eval_json(path: str | Path) -> dict[str, Any]:
-    """Read an ``eval.json`` (raises UserError if missing or not one)."""
+    """Read an ``eval.json`` (raises ResultsError if missing or not one)."""
     p = Path(path)
     try:
         data = json.loads(p.read_text())
     except (OSError, json.JSONDecodeError) as e:
-        raise UserError(f"cannot read eval results {str(p)!r}: {e}") from e
+        raise ResultsError(f"cannot read eval results {str(p)!r}: {e}") from e
     if not isinstance(data, dict):
-        raise UserError(f"{str(p)!r} is not an mrest eval.json (a JSON {type(data).__name__}, "
-                        "not an object)")
+        raise ResultsError(f"{str(p)!r} is not an mrest eval.json (a JSON {type(data).__name__}, "
+                           "not an object)")
     if data.get("schema") != SCHEMA:
-        raise UserError(f"{str(p)!r} is not an mrest eval.json (schema {data.get('schema')!r})")
+        raise ResultsError(f"{str(p)!r} is not an mrest eval.json (schema {data.get('schema')!r})")
     return data

@@ -13,7 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mrest.cli import UserError, parse_stage_values
+from mrest.errors import ConfigError
+from mrest.streams import parse_stage_values
 
 
 @dataclass(frozen=True)
@@ -48,16 +49,16 @@ def parse_latency_ms(items: Sequence[str]) -> dict[str, float]:
 def profile_latency_ms(path: Path) -> dict[str, float]:
     """Median (p50) latency per stage from a runtime metrics JSON."""
     if not path.exists():
-        raise UserError(f"latency profile {str(path)!r} does not exist")
+        raise ConfigError(f"latency profile {str(path)!r} does not exist")
     try:
         stages = json.loads(path.read_text())["stages"]
         out = {s: float(v["latency_ms"]["p50"]) for s, v in stages.items()}
     except (OSError, json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
-        raise UserError(f"latency profile {str(path)!r} is not a runtime metrics JSON with "
-                        f"stages.<stage>.latency_ms.p50 ({e!r})") from e
+        raise ConfigError(f"latency profile {str(path)!r} is not a runtime metrics JSON with "
+                          f"stages.<stage>.latency_ms.p50 ({e!r})") from e
     bad = [s for s, ms in out.items() if not math.isfinite(ms)]
     if bad:
-        raise UserError(f"latency profile {str(path)!r}: no latency measured for {bad}")
+        raise ConfigError(f"latency profile {str(path)!r}: no latency measured for {bad}")
     return out
 
 
@@ -78,5 +79,5 @@ def resolve_latency(configured: Sequence[str] = (), profile: str | Path | None =
 def check_stages(setting: LatencySetting, stages: Sequence[str]) -> None:
     unknown = sorted(set(setting.latency_ms) - set(stages))
     if unknown:
-        raise UserError(f"latency given for unknown stages {unknown}; the policy's stages are "
-                        f"{list(stages)}")
+        raise ConfigError(f"latency given for unknown stages {unknown}; the policy's stages are "
+                          f"{list(stages)}")

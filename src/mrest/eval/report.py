@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mrest.cli import UserError
+from mrest.eval.errors import ResultsError
 from mrest.eval.stats import format_rate, wilson_interval
 from mrest.eval.suite_io import SPLITS
 from mrest.eval.timeline import Timeline, draw_timeline
@@ -90,7 +90,7 @@ def find_eval_files(run_dirs: Sequence[str | Path]) -> list[Path]:
     for d in run_dirs:
         p = Path(d)
         if not p.exists():
-            raise UserError(f"run directory {str(p)!r} does not exist")
+            raise ResultsError(f"run directory {str(p)!r} does not exist")
         files.extend([p] if p.is_file() else sorted(p.rglob("eval.json")))
     return files
 
@@ -255,11 +255,11 @@ def make_report(run_dirs: Sequence[str | Path], out_dir: str | Path, max_timelin
     """Write ``report.md``, ``report.json`` and the PNG plots into ``out_dir``."""
     files = find_eval_files(run_dirs)
     if not files:
-        raise UserError(f"no eval.json found under {', '.join(map(str, run_dirs))}; run "
-                        "`mrest eval ... --out DIR` first")
+        raise ResultsError(f"no eval.json found under {', '.join(map(str, run_dirs))}; run "
+                           "`mrest eval ... --out DIR` first")
     records, notes = load_records(files)
     if not records:
-        raise UserError("only training-protocol evaluations found; nothing to report")
+        raise ResultsError("only training-protocol evaluations found; nothing to report")
     from mrest.outputs import mark_if_new
 
     out = mark_if_new(out_dir, "report")

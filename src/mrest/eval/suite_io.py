@@ -10,7 +10,7 @@ import inspect
 from collections.abc import Mapping
 from typing import Any
 
-from mrest.cli import UserError
+from mrest.eval.errors import SuiteError
 from mrest.streams import StageSpec, StreamSpec
 
 SPLITS = ("train", "heldout-visual", "heldout-geometry")
@@ -25,11 +25,11 @@ def _registry() -> Any:
 
 
 def suite_info(suite: str) -> Any:
-    """The registry's ``SuiteInfo`` of ``suite`` (UserError naming the known ones if unknown)."""
+    """The registry's ``SuiteInfo`` of ``suite`` (SuiteError naming the known ones if unknown)."""
     reg = _registry()
     if suite not in reg.SUITES:
-        raise UserError(f"unknown suite {suite!r}; known suites: "
-                        f"{', '.join(sorted(reg.SUITES)) or '(none registered)'}")
+        raise SuiteError(f"unknown suite {suite!r}; known suites: "
+                         f"{', '.join(sorted(reg.SUITES)) or '(none registered)'}")
     return reg.SUITES[suite]
 
 
@@ -41,12 +41,12 @@ def _env_class(info: Any) -> Any:
 def check_split(suite: str, split: str) -> None:
     splits = tuple(getattr(suite_info(suite), "splits", SPLITS))
     if split not in splits:
-        raise UserError(f"unknown split {split!r} for suite {suite!r}; choose one of "
-                        f"{', '.join(splits)}")
+        raise SuiteError(f"unknown split {split!r} for suite {suite!r}; choose one of "
+                         f"{', '.join(splits)}")
 
 
 def suite_tasks(suite: str, split: str) -> list[str]:
-    """Task names of ``suite`` evaluated on ``split`` (raises UserError for unknown ones).
+    """Task names of ``suite`` evaluated on ``split`` (raises SuiteError for unknown ones).
 
     From ``SuiteInfo.tasks`` when the registry records it, else the ``TASKS`` of the env's
     module.
@@ -79,7 +79,7 @@ def make_env(suite: str, task: str, split: str, env_kwargs: Mapping[str, Any] | 
 def recorded_appearance(suite: str, task_config: Mapping[str, Any] | None) -> dict[str, Any]:
     """Env kwargs that make evaluation draw the scene as the training data was drawn: the
     suite's ``appearance_keys`` taken from the ``task_config`` a checkpoint recorded."""
-    suite_info(suite)  # an unknown suite is a UserError here
+    suite_info(suite)  # an unknown suite is a SuiteError here
     return _registry().appearance_kwargs(suite, dict(task_config or {}))
 
 
@@ -97,4 +97,4 @@ def check_streams(policy_streams: Mapping[str, StreamSpec], stages: tuple[StageS
             problems.append(f"stream {name!r}: policy was trained on shape {list(want.shape)} "
                             f"{want.dtype}, suite provides {list(have.shape)} {have.dtype}")
     if problems:
-        raise UserError(f"{where} does not match the suite: " + "; ".join(problems))
+        raise SuiteError(f"{where} does not match the suite: " + "; ".join(problems))

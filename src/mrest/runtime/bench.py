@@ -17,7 +17,6 @@ switch interval, so the ratio compares schedules, not precisions.
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import sys
@@ -286,52 +285,3 @@ def run_benchmark(cfg: BenchConfig) -> dict[str, Any]:
         out["fast_hz"] >= 0.99 * cfg.fast_hz and out["fast_lateness_ms"]["p99"] <= 1.0
         and out["slow_hz"] >= 0.99 * cfg.slow_hz and out["mid_hz"] >= 0.99 * cfg.mid_hz)
     return out
-
-
-def main(argv: list[str] | None = None) -> int:
-    import argparse
-
-    from mrest.runtime.commands.bench import add_runtime_arguments
-
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    add_runtime_arguments(p)
-    return run_cli(p.parse_args(argv))
-
-
-def run_cli(args) -> int:
-    import math
-
-    from mrest.errors import UserError
-    from mrest.runtime.commands.run import check_scheduling
-
-    for flag in ("duration", "fast_hz", "mid_hz", "slow_hz"):
-        v = getattr(args, flag)
-        if not (math.isfinite(v) and v > 0):
-            raise UserError(f"--{flag.replace('_', '-')} must be a finite number > 0, got {v}")
-    for flag, v, low in (("--image-size", args.image_size, 32),
-                         ("--intra-op-threads", args.intra_op_threads, 1),
-                         ("--sync-threads", args.sync_threads, 0)):
-        if v < low:
-            raise UserError(f"{flag} must be >= {low}, got {v}")
-
-    check_scheduling(args)
-    if args.json:
-        from mrest.outputs import check_output_file
-
-        check_output_file(args.json, "--json", make_parent=True)
-    cfg = BenchConfig(duration_s=args.duration, fast_hz=args.fast_hz, mid_hz=args.mid_hz,
-                      slow_hz=args.slow_hz, image_size=args.image_size,
-                      intra_op_threads=args.intra_op_threads,
-                      background_nice=args.background_nice, sync_threads=args.sync_threads,
-                      precision=args.precision, channels_last=args.channels_last,
-                      gil_switch_interval_s=args.gil_switch_interval_ms / 1e3,
-                      action_rt_priority=args.rt_priority)
-    out = run_benchmark(cfg)
-    text = json.dumps(out, indent=2)
-    print(text)
-    if args.json:
-        from pathlib import Path
-
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(text + "\n")
-    return 0

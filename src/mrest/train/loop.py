@@ -18,13 +18,13 @@ from typing import Any
 import numpy as np
 import torch
 
+from mrest.checkpoints.store import find_checkpoint, load_resume_state, save_checkpoint
 from mrest.configs import Config
 from mrest.data.store import Dataset
-from mrest.errors import UserError
+from mrest.errors import ConfigError
 from mrest.models.factory import build_policy, build_vlm, suite_stages
 from mrest.models.policy import MResTPolicy, TrainBatch
 from mrest.outputs import mark_if_new
-from mrest.train.checkpoint import find_checkpoint, load_resume_state, save_checkpoint
 from mrest.train.data import TrainData
 from mrest.train.feature_cache import FeatureCache
 from mrest.train.keypoint_scenes import KeypointScenes, build_keypoint_scenes
@@ -268,13 +268,13 @@ def check_device(device: str) -> None:
                               and torch.backends.mps.is_available()),
           "xpu": lambda: bool(getattr(torch, "xpu", None) and torch.xpu.is_available())}
     if kind not in ok or not ok[kind]():
-        raise UserError(f"train.device={device!r}: this machine has no such device "
-                        f"(torch.cuda.is_available() = {torch.cuda.is_available()}); use "
-                        "--set train.device=cpu")
+        raise ConfigError(f"train.device={device!r}: this machine has no such device "
+                          f"(torch.cuda.is_available() = {torch.cuda.is_available()}); use "
+                          "--set train.device=cpu")
     if kind == "cuda" and ":" in str(device) and int(str(device).split(":")[1]) >= \
             torch.cuda.device_count():
-        raise UserError(f"train.device={device!r}: only {torch.cuda.device_count()} CUDA "
-                        "device(s)")
+        raise ConfigError(f"train.device={device!r}: only {torch.cuda.device_count()} CUDA "
+                          "device(s)")
 
 
 def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -290,30 +290,30 @@ def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 def check_resume(out: Path, cfg: Config, data: str | Path) -> None:
     """Refuse to resume the run in ``out`` on another dataset or with a config it cannot
     continue (:data:`RESUME_MAY_CHANGE` lists what may change), naming the difference."""
-    from mrest.train.checkpoint import CheckpointError, read_document
+    from mrest.checkpoints.store import CheckpointError, read_document
 
     hint = ("pass --no-resume (mrest train) or --fresh (mrest quickstart) to start over, or "
             "use a new --out")
     try:
         doc = read_document(out / "checkpoint")
     except CheckpointError as e:
-        raise UserError(f"cannot resume {str(out)!r}: {e}; {hint}") from None
+        raise CheckpointError(f"cannot resume {str(out)!r}: {e}; {hint}") from None
     old_data = (doc.get("progress") or {}).get("dataset")
     if old_data and Path(old_data) != Path(data).resolve():
-        raise UserError(f"--out {str(out)!r} holds a run trained on dataset {old_data!r}, not "
-                        f"{str(Path(data).resolve())!r}; {hint}")
+        raise CheckpointError(f"--out {str(out)!r} holds a run trained on dataset {old_data!r}, "
+                              f"not {str(Path(data).resolve())!r}; {hint}")
     try:
         old = _flat(Config.from_dict(doc.get("config", {})).to_dict())
     except (TypeError, ValueError) as e:
-        raise UserError(f"cannot resume {str(out)!r}: its config is unreadable ({e}); "
-                        f"{hint}") from None
+        raise CheckpointError(f"cannot resume {str(out)!r}: its config is unreadable ({e}); "
+                              f"{hint}") from None
     new = _flat(cfg.to_dict())
     diffs = [f"{k}: {old.get(k)!r} -> {new[k]!r}" for k in sorted(new)
              if k not in RESUME_MAY_CHANGE and old.get(k) != new[k]]
     if diffs:
         more = f" (+{len(diffs) - 3} more)" if len(diffs) > 3 else ""
-        raise UserError(f"--out {str(out)!r} holds a run with a different config "
-                        f"({'; '.join(diffs[:3])}{more}); {hint}")
+        raise CheckpointError(f"--out {str(out)!r} holds a run with a different config "
+                              f"({'; '.join(diffs[:3])}{more}); {hint}")
 
 
 def _has_ckpt(d: Path) -> bool:
@@ -342,7 +342,7 @@ def _save(ckpt_dir: Path, policy: MResTPolicy, cfg: Config, vlm_build: dict[str,
 def _restore(state: dict[str, Any], ckpt_dir: Path, policy: MResTPolicy,
              opt: torch.optim.Optimizer, sched: torch.optim.lr_scheduler.LRScheduler
              ) -> tuple[int, int, list[dict[str, float]]]:
-    from mrest.train.checkpoint import load_weights
+    from mrest.checkpoints.store import load_weights
 
     weights = load_weights(ckpt_dir)
     policy.load_state_dict(weights, strict=False)

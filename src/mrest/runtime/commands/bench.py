@@ -1,8 +1,17 @@
-"""``mrest bench runtime --json PATH``: the multi-rate runtime against a synchronous loop."""
+"""``mrest bench runtime --json PATH``: the multi-rate runtime against a synchronous loop.
+
+The benchmark itself is :mod:`mrest.runtime.bench`; :func:`main` is its stand-alone entry
+(``benchmarks/runtime.py``), :func:`run_cli` what both entries run.
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
+import math
+
+from mrest.errors import UserError
+from mrest.runtime.commands.options import add_precision_arguments, check_scheduling
 
 
 def add_runtime_arguments(p: argparse.ArgumentParser) -> None:
@@ -21,35 +30,6 @@ def add_runtime_arguments(p: argparse.ArgumentParser) -> None:
     add_precision_arguments(p, default="auto")
 
 
-DEFAULT_RT_PRIORITY = 10
-"""SCHED_FIFO priority the CLI asks for the fast loop unless told otherwise."""
-
-
-def add_precision_arguments(p: argparse.ArgumentParser, default: str) -> None:
-    """``--precision``, ``--channels-last``, ``--gil-switch-interval-ms``, ``--rt-priority``
-    and ``--background-nice`` (shared by ``mrest bench runtime`` and ``mrest run``)."""
-    p.add_argument("--precision", choices=("auto", "fp32", "bf16"), default=default,
-                   help="slow and mid stages: fp32, or bf16 weights and compute with fp32 "
-                        "outputs, or auto: bf16 only where the CPU computes it natively "
-                        "(amx_bf16 / avx512_bf16) or on a CUDA device with bf16, else fp32 "
-                        f"(fast head always fp32; default {default}; the choice and the CPU "
-                        "are recorded in the metrics)")
-    p.add_argument("--channels-last", action=argparse.BooleanOptionalAction, default=True,
-                   help="channels_last conv weights in the slow and mid stages (default on)")
-    p.add_argument("--gil-switch-interval-ms", type=float, default=0.5,
-                   help="sys.setswitchinterval while running, ms (default 0.5; Python's is 5)")
-    # on by default, as robot control frameworks do: the fast loop sleeps most of each period
-    # (a few % of a core), and only real-time scheduling wakes it on time beside two busy models
-    p.add_argument("--rt-priority", type=int, default=DEFAULT_RT_PRIORITY, metavar="N",
-                   help="SCHED_FIFO priority 1-99 for the fast (action) loop thread, 0 = normal "
-                        f"scheduling (default {DEFAULT_RT_PRIORITY}; needs CAP_SYS_NICE or an "
-                        "rtprio limit, else the run goes on at normal priority and the metrics "
-                        "say so)")
-    p.add_argument("--background-nice", type=int, default=0, metavar="N",
-                   help="niceness added to every stage thread but the fast one, so the fast "
-                        "loop (and a simulated robot) get the CPU first (default 0)")
-
-
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmarks (runtime: multi-rate vs synchronous loop)")
     which = p.add_subparsers(dest="bench", metavar="BENCH")
@@ -61,6 +41,48 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _runtime(args: argparse.Namespace) -> int:
-    from mrest.runtime.bench import run_cli
-
     return run_cli(args)
+
+
+def main(argv: list[str] | None = None) -> int:
+    from mrest.runtime import bench
+
+    p = argparse.ArgumentParser(description=bench.__doc__.splitlines()[0])
+    add_runtime_arguments(p)
+    return run_cli(p.parse_args(argv))
+
+
+def run_cli(args: argparse.Namespace) -> int:
+    for flag in ("duration", "fast_hz", "mid_hz", "slow_hz"):
+        v = getattr(args, flag)
+        if not (math.isfinite(v) and v > 0):
+            raise UserError(f"--{flag.replace('_', '-')} must be a finite number > 0, got {v}")
+    for flag, v, low in (("--image-size", args.image_size, 32),
+                         ("--intra-op-threads", args.intra_op_threads, 1),
+                         ("--sync-threads", args.sync_threads, 0)):
+        if v < low:
+            raise UserError(f"{flag} must be >= {low}, got {v}")
+
+    check_scheduling(args)
+    if args.json:
+        from mrest.outputs import check_output_file
+
+        check_output_file(args.json, "--json", make_parent=True)
+    from mrest.runtime.bench import BenchConfig, run_benchmark
+
+    cfg = BenchConfig(duration_s=args.duration, fast_hz=args.fast_hz, mid_hz=args.mid_hz,
+                      slow_hz=args.slow_hz, image_size=args.image_size,
+                      intra_op_threads=args.intra_op_threads,
+                      background_nice=args.background_nice, sync_threads=args.sync_threads,
+                      precision=args.precision, channels_last=args.channels_last,
+                      gil_switch_interval_s=args.gil_switch_interval_ms / 1e3,
+                      action_rt_priority=args.rt_priority)
+    out = run_benchmark(cfg)
+    text = json.dumps(out, indent=2)
+    print(text)
+    if args.json:
+        from pathlib import Path
+
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(text + "\n")
+    return 0

@@ -21,8 +21,9 @@ import threading
 from collections.abc import Iterator
 from typing import Any
 
-from mrest.cli import UserError, parse_stage_values
-from mrest.runtime.commands.bench import add_precision_arguments
+from mrest.cli import UserError
+from mrest.runtime.commands.options import add_precision_arguments, check_scheduling
+from mrest.streams import parse_stage_values
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -58,17 +59,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     # on CPUs with AMX / AVX512-bf16), else fp32, the arithmetic of training and evaluation
     add_precision_arguments(p, default="auto")
     p.set_defaults(func=run)
-
-
-def check_scheduling(args: argparse.Namespace) -> None:
-    """--gil-switch-interval-ms > 0, --rt-priority in 0..99, --background-nice 0..19 (bench
-    and run)."""
-    if not (math.isfinite(args.gil_switch_interval_ms) and args.gil_switch_interval_ms > 0):
-        raise UserError(f"--gil-switch-interval-ms must be > 0, got {args.gil_switch_interval_ms}")
-    if not 0 <= args.rt_priority <= 99:
-        raise UserError(f"--rt-priority must be 0 (off) or 1-99, got {args.rt_priority}")
-    if not 0 <= args.background_nice <= 19:
-        raise UserError(f"--background-nice must be in 0..19, got {args.background_nice}")
 
 
 def parse_rates(items: list[str]) -> dict[str, float]:
@@ -153,9 +143,9 @@ def run(args: argparse.Namespace) -> int:
     from mrest.outputs import check_output_dir
 
     check_output_dir(args.out, "run")
+    from mrest.checkpoints.store import CheckpointError, load_policy
     from mrest.runtime.executor import Executor, ExecutorConfig
     from mrest.runtime.plot import plot_run_timeline
-    from mrest.train.checkpoint import CheckpointError, load_policy
 
     try:
         policy = load_policy(args.checkpoint, vlm_path=args.vlm_path)

@@ -10,8 +10,8 @@ import struct
 
 import pytest
 
+from mrest.checkpoints.store import POLICY_JSON, POLICY_WEIGHTS, CheckpointError, load_policy
 from mrest.cli import main
-from mrest.train.checkpoint import POLICY_JSON, POLICY_WEIGHTS, CheckpointError, load_policy
 
 
 @pytest.fixture

@@ -1,18 +1,12 @@
 """Self-describing checkpoints: safetensors weights + a JSON document; loading never unpickles.
 
-A checkpoint directory holds::
-
-    policy.json            format, config, stream and stage specs, normaliser stats, suite
-                           metadata, VLM identity (backend, build args, weights hash), progress,
-                           and ``weights``: the SHA-256 and size of policy.safetensors
-    policy.safetensors     the policy's weights (the frozen VLM is identified, not copied)
-    resume.pt              (training only) optimiser / scheduler / RNG state: tensors and plain
-                           Python values only, read back with ``torch.load(weights_only=True)``
+Writes a checkpoint (training), verifies and loads its weights, rebuilds its policy (training,
+evaluation, the runtime). The directory layout and its document are
+:mod:`mrest.checkpoints.format`; its names are re-exported here.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import shutil
@@ -22,20 +16,25 @@ from typing import Any
 import torch
 from safetensors.torch import load_file, save_file
 
+from mrest.checkpoints.format import (
+    FORMAT,
+    FORMAT_VERSION,
+    POLICY_JSON,
+    POLICY_WEIGHTS,
+    RESUME_STATE,
+    CheckpointError,
+    find_checkpoint,
+    read_document,
+    sha256_file,
+)
 from mrest.configs import Config
 from mrest.models.policy import MResTPolicy
 from mrest.models.vlm import build_backbone
 from mrest.streams import StageSpec, StreamSpec, TargetLead
 
-FORMAT = "mrest-policy"
-FORMAT_VERSION = 1
-POLICY_JSON = "policy.json"
-POLICY_WEIGHTS = "policy.safetensors"
-RESUME_STATE = "resume.pt"
-
-
-class CheckpointError(ValueError):
-    """A checkpoint is missing, malformed or does not match this machine's VLM weights."""
+__all__ = ["FORMAT", "FORMAT_VERSION", "POLICY_JSON", "POLICY_WEIGHTS", "RESUME_STATE",
+           "CheckpointError", "describe", "find_checkpoint", "load_policy", "load_resume_state",
+           "load_weights", "read_document", "save_checkpoint", "sha256_file"]
 
 
 def describe(policy: MResTPolicy, cfg: Config, vlm_build: dict[str, Any], suite: dict,
@@ -85,14 +84,6 @@ def save_checkpoint(directory: str | os.PathLike, policy: MResTPolicy, cfg: Conf
     return directory
 
 
-def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        while block := f.read(chunk):
-            h.update(block)
-    return h.hexdigest()
-
-
 def load_weights(path: str | os.PathLike) -> dict[str, torch.Tensor]:
     """The policy weights of a checkpoint, verified against the size and SHA-256 its
     policy.json recorded (checkpoints written before the hash existed load unverified).
@@ -118,29 +109,6 @@ def load_weights(path: str | os.PathLike) -> dict[str, torch.Tensor]:
         return load_file(str(f))
     except (SafetensorError, OSError, ValueError) as e:
         raise CheckpointError(f"checkpoint weights {str(f)!r} are unreadable ({e})") from e
-
-
-def find_checkpoint(path: str | os.PathLike) -> Path:
-    """A checkpoint directory from itself, its policy.json, or a run directory."""
-    p = Path(path)
-    for cand in (p, p.parent if p.name == POLICY_JSON else None, p / "checkpoint"):
-        if cand is not None and (cand / POLICY_JSON).is_file():
-            return cand
-    raise CheckpointError(f"no mrest checkpoint at {str(p)!r} (expected {POLICY_JSON} in it "
-                          f"or in its 'checkpoint' folder)")
-
-
-def read_document(path: str | os.PathLike) -> dict[str, Any]:
-    ckpt = find_checkpoint(path)
-    try:
-        doc = json.loads((ckpt / POLICY_JSON).read_text())
-    except (OSError, UnicodeDecodeError, ValueError) as e:
-        raise CheckpointError(f"{ckpt / POLICY_JSON} is unreadable ({e})") from e
-    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
-        raise CheckpointError(f"{ckpt / POLICY_JSON} is not an {FORMAT!r} document")
-    if doc.get("format_version") != FORMAT_VERSION:
-        raise CheckpointError(f"unsupported checkpoint version {doc.get('format_version')!r}")
-    return doc
 
 
 def load_policy(path: str | os.PathLike, map_location: str | torch.device = "cpu",
