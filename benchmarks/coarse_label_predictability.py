@@ -24,7 +24,7 @@ import time
 import numpy as np
 import torch
 
-from mrest.data.collect import _action_perturber
+from mrest.envs.collect import _action_perturber
 from mrest.envs.experts.evaluate import episode_seed
 from mrest.envs.suites.coarse import CoarseEnv
 from mrest.envs.suites.coarse_tasks import TASKS

@@ -17,8 +17,8 @@ from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-from mrest.data.collect import record_episode  # noqa: E402
 from mrest.data.store import DatasetWriter  # noqa: E402
+from mrest.envs.collect import record_episode  # noqa: E402
 from mrest.envs.experts.dynamic_eval import DynamicEnvExpert  # noqa: E402
 from mrest.envs.replay import write_replay  # noqa: E402
 from mrest.envs.suites.dynamic import DynamicEnv  # noqa: E402

@@ -46,7 +46,7 @@ def vlm_for_cpu_preset(kind: str, tmp: str) -> tuple[torch.nn.Module, str]:
         return (build_backbone("hf-clip", path=save_random_vit_b(f"{tmp}/vit_b32")),
                 "hf-clip ViT-B/32 size, random init (as with local CLIP weights)")
     try:
-        from mrest.models.vlm.mini import ensure_mini_backbone
+        from mrest.pretrain.default_build import ensure_mini_backbone
 
         path = ensure_mini_backbone(build_if_missing=False).path
         return build_backbone("mini", path=path), f"mini (pretrained build at {path})"

@@ -35,9 +35,10 @@ def main() -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
     import torch
 
-    from mrest.models.vlm.mini import MiniVLM, ensure_mini_backbone, load_mini
+    from mrest.models.vlm.mini import MiniVLM, load_mini
     from mrest.models.vlm.mini_text import MiniLMTextEncoder
     from mrest.pretrain.corpus import render_corpus
+    from mrest.pretrain.default_build import ensure_mini_backbone
     from mrest.pretrain.evaluate import evaluate_corpus
     from mrest.pretrain.pipeline import TextBank, _corpus_texts
     from mrest.pretrain.render import CorpusRenderer

@@ -17,7 +17,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from mrest.data.collect import BurstConfig
+from mrest.envs.collect import BurstConfig
 from mrest.envs.commands import add_burst_arguments, bursts_from_args
 
 
@@ -192,7 +192,7 @@ def step_vlm(preset_name: str, overrides: list[str]) -> dict[str, Any]:
 
     backend, kwargs = resolve_backend(apply_overrides(preset(preset_name), overrides).vlm)
     if backend == "mini" and not kwargs.get("path"):
-        from mrest.models.vlm.mini import ensure_mini_backbone
+        from mrest.pretrain.default_build import ensure_mini_backbone
 
         _say("no local CLIP weights found: using the offline pretrained `mini` VLM "
              "(see README, 'Vision-language backbones', to use real CLIP)")
@@ -211,8 +211,8 @@ def vlm_overrides(vlm: dict[str, Any]) -> list[str]:
 
 
 def step_collect(cfg: QuickstartConfig, data_dir: Path) -> dict[str, Any]:
-    from mrest.data.collect import CollectConfig, collect
     from mrest.data.store import Dataset
+    from mrest.envs.collect import CollectConfig, collect
 
     if data_dir.exists():
         have = len(Dataset.open(data_dir).episodes)

@@ -11,7 +11,7 @@ from mrest.data.store import Dataset
 
 @pytest.fixture(scope="module")
 def coarse_two(tmp_path_factory):
-    from mrest.data.collect import CollectConfig, collect
+    from mrest.envs.collect import CollectConfig, collect
 
     data = tmp_path_factory.mktemp("coarse2") / "data"
     collect(CollectConfig(suite="coarse", episodes=2, out=str(data)), progress=False)

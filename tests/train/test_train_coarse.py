@@ -12,7 +12,7 @@ from mrest.cli import main
 
 @pytest.fixture(scope="module")
 def coarse_data(tmp_path_factory):
-    from mrest.data.collect import CollectConfig, collect
+    from mrest.envs.collect import CollectConfig, collect
 
     data = tmp_path_factory.mktemp("coarse") / "data"
     collect(CollectConfig(suite="coarse", episodes=3, out=str(data)), progress=False)

@@ -8,7 +8,7 @@ import math
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from mrest.data.collect import BurstConfig
+    from mrest.envs.collect import BurstConfig
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -53,7 +53,7 @@ def add_burst_arguments(p: argparse.ArgumentParser, rate_default: float = 0.0) -
 def bursts_from_args(args: argparse.Namespace) -> BurstConfig:
     """The ``--burst-*`` arguments as a checked :class:`BurstConfig`."""
     from mrest.cli import UserError
-    from mrest.data.collect import BurstConfig
+    from mrest.envs.collect import BurstConfig
 
     for flag, v, low_ok in (("--burst-rate", args.burst_rate, True),
                             ("--burst-distance", args.burst_distance, True),
@@ -82,8 +82,8 @@ def run(args: argparse.Namespace) -> int:
     if Path(args.out).exists() and not Path(args.out).is_dir():
         raise UserError(f"--out {args.out!r} is a file, not a dataset directory")
     import mrest.envs  # noqa: F401  (MUJOCO_GL before mujoco)
-    from mrest.data.collect import CollectConfig, collect
     from mrest.data.errors import DatasetError
+    from mrest.envs.collect import CollectConfig, collect
     from mrest.envs.suites import SUITES
 
     if args.suite not in SUITES:

@@ -49,7 +49,7 @@ def _resolved_weights_path(backend: str, kwargs: dict[str, Any], backbone: VLMBa
         return str(kwargs["path"])
     if backend == "mini":
         try:
-            from mrest.models.vlm.mini import ensure_mini_backbone
+            from mrest.pretrain.default_build import ensure_mini_backbone
 
             return str(ensure_mini_backbone(build_if_missing=False).path)
         except Exception:  # noqa: BLE001 - only a hint for loading

@@ -31,7 +31,7 @@ kwargs: ``preset`` (``"cpu"`` / ``"paper"``), ``split``, ``task`` (one task) or 
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, replace
 from typing import Any
 
 import gymnasium as gym
@@ -39,7 +39,7 @@ import numpy as np
 
 from mrest.envs.base import MultiRateEnv, action_stream_spec
 from mrest.envs.objects import SPLITS
-from mrest.envs.robot.osc import OSCConfig
+from mrest.envs.suites.coarse_config import CoarseConfig, make_config
 from mrest.envs.suites.coarse_sim import PROPRIO_DIM
 from mrest.envs.suites.coarse_tasks import (
     PICK_UP_HEIGHT,
@@ -51,79 +51,8 @@ from mrest.envs.suites.coarse_tasks import (
 )
 from mrest.streams import StageSpec, StreamKind, StreamSpec, TargetLead
 
-
-@dataclass(frozen=True)
-class CoarseConfig:
-    """Everything that configures MT-Coarse (rates, resolutions, limits, task mix)."""
-
-    preset: str = "cpu"
-    """Name of the preset this config came from (informational)."""
-    third_person_size: tuple[int, int] = (96, 96)
-    """(H, W) of the third-person camera."""
-    wrist_size: tuple[int, int] = (64, 64)
-    """(H, W) of the wrist camera."""
-    camera_hz: float = 30.0
-    """Rate of both cameras."""
-    force_torque_hz: float = 250.0
-    """Rate of the wrist force-torque sensor."""
-    proprio_hz: float = 250.0
-    """Rate of proprioception."""
-    control_hz: float = 75.0
-    """Rate of ``step()`` (one action per tick)."""
-    physics_hz: float = 750.0
-    """Physics and low-level controller rate (1.33 ms step; every default rate divides it)."""
-    episode_s: float = 8.0
-    """Time limit of an episode (sim seconds)."""
-    tasks: tuple[str, ...] = TASKS
-    """Tasks an episode is drawn from."""
-    split: str = "train"
-    """Object split: ``train``, ``heldout-visual`` or ``heldout-geometry``."""
-    n_distractors: tuple[int, int] = (3, 5)
-    """Inclusive range of the number of distractor objects."""
-    max_delta: float = 0.01
-    """Largest per-axis TCP target move per control tick (m): 0.75 m/s at 75 Hz."""
-    max_lead: float = 0.04
-    """Largest distance (m) the commanded target may lead the measured TCP, per axis."""
-    workspace_low: tuple[float, float, float] = (0.25, -0.32, 0.005)
-    """Lower corner of the TCP workspace box (m, robot base frame)."""
-    workspace_high: tuple[float, float, float] = (0.70, 0.32, 0.32)
-    """Upper corner of the TCP workspace box."""
-    osc: OSCConfig = field(default_factory=OSCConfig)
-    """Gains of the operational-space controller."""
-    wrist_fovy: float = 70.0
-    """Vertical field of view of the wrist camera (degrees)."""
-    robot_visual: str = "lowpoly"
-    """How the arm is drawn: ``lowpoly`` (hulls of 24 points per link, ~44 faces: fastest),
-    ``hull`` (the links' collision hulls, 200-300 faces) or ``mesh`` (the detailed meshes, slow
-    on software GL). Physics always uses the collision hulls."""
-    low_poly: bool = True
-    """Coarse tessellation of primitives (4x cheaper frames on software GL; see render.py)."""
-    render_size: int = 224
-    """Size of ``render()`` frames (third-person camera)."""
-    terminate_on_success: bool = True
-    """End the episode on the first tick the success test holds."""
-    blank_cameras: bool = False
-    """Return black camera frames without rendering (expert evaluation; physics unchanged)."""
-
-    def __post_init__(self) -> None:
-        if self.split not in SPLITS:
-            raise ValueError(f"unknown split {self.split!r}; choose from {SPLITS}")
-
-
 TARGET_MOVED_M = 0.005
 """Displacement (m) of the named object from its start that counts as moved."""
-
-PRESETS: dict[str, CoarseConfig] = {
-    "cpu": CoarseConfig(),
-    "paper": CoarseConfig(preset="paper", third_person_size=(224, 224), wrist_size=(224, 224),
-                          robot_visual="mesh", low_poly=False),
-}
-
-
-def make_config(preset: str = "cpu", **overrides: Any) -> CoarseConfig:
-    if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")
-    return replace(PRESETS[preset], **overrides)
 
 
 def default_stages() -> tuple[StageSpec, ...]:

@@ -20,7 +20,7 @@ from mrest.envs.robot.panda import (
 from mrest.envs.scene import WRIST_ONLY_GROUP, TableTopScene
 
 if TYPE_CHECKING:
-    from mrest.envs.suites.coarse import CoarseConfig
+    from mrest.envs.suites.coarse_config import CoarseConfig
     from mrest.envs.suites.coarse_tasks import CoarseEpisode
 
 

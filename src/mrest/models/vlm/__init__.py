@@ -16,9 +16,11 @@ __all__ = ["VLMBackbone", "build_backbone", "register_backbone", "available_back
 _FACTORIES: dict[str, Callable[..., VLMBackbone]] = {}
 # Built-in backends, imported only when first built (keeps `import mrest` light). A backend
 # module either defines the named factory or calls register_backbone(name, ...) at import.
+# "mini" without a path means the default build, which may have to be pretrained first: its
+# factory lives with the pretraining (mrest.pretrain), above the model (models.vlm.mini).
 _LAZY: dict[str, str] = {
     "hf-clip": "mrest.models.vlm.hf_clip:build",
-    "mini": "mrest.models.vlm.mini:build",
+    "mini": "mrest.pretrain.default_build:build",
 }
 
 

@@ -5,9 +5,10 @@ table-top scenes against the frozen pretrained MiniLM sentence encoder (locked-t
 ``image_features`` returns tokens of the blocks in ``layers``; ``text_features`` returns the
 caption embedding projected into the joint image-text space (what CLIP's ``text_embeds`` is).
 
-Weights are safetensors + a JSON config in one directory. :func:`ensure_mini_backbone` finds
-the default build -- shipped inside the package, else cached under ``$MREST_CACHE`` (default
-``~/.cache/mrest``) -- and builds it there once if neither exists.
+Weights are safetensors + a JSON config in one directory.
+:func:`mrest.pretrain.default_build.ensure_mini_backbone` finds the default build -- shipped
+inside the package, else cached under ``$MREST_CACHE`` (default ``~/.cache/mrest``) -- and
+pretrains it there once if neither exists; ``build_backbone("mini")`` without a path uses it.
 
 >>> vlm = build_backbone("mini")                           # doctest: +SKIP
 >>> vlm.image_features(torch.rand(2, 3, 64, 64)).shape     # doctest: +SKIP
@@ -18,8 +19,6 @@ from __future__ import annotations
 
 import json
 import os
-import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -141,7 +140,7 @@ def load_mini(path: str | Path, layers: tuple[int, ...] | None = None,
     return model.freeze() if freeze else model
 
 
-# --------------------------------------------------------------------------- default build
+# --------------------------------------------------------------------------- cache, factory
 
 
 def cache_root() -> Path:
@@ -149,93 +148,16 @@ def cache_root() -> Path:
     return Path(os.environ.get("MREST_CACHE") or Path.home() / ".cache" / "mrest")
 
 
-def default_build_dir(preset: str = "default") -> Path:
-    """Cache directory of a preset's build, keyed by a hash of its full recipe."""
-    from mrest.pretrain.config import pretrain_preset
-
-    return cache_root() / "vlm" / f"mini-{pretrain_preset(preset).recipe_hash()}"
-
-
-@dataclass(frozen=True)
-class EnsureResult:
-    """Where the mini weights are and how they got there."""
-
-    path: Path
-    """Directory with weights.safetensors + config.json."""
-    action: str
-    """``"packaged"``, ``"reused"`` (found in the cache) or ``"built"``."""
-    seconds: float
-    """Time this call took (the build time when ``action == "built"``)."""
-
-    def describe(self) -> str:
-        what = {"packaged": "using the mini VLM shipped with mrest",
-                "reused": "reusing the mini VLM built earlier",
-                "built": "built the mini VLM (pretrained here, once)"}[self.action]
-        return f"{what} at {self.path} ({self.seconds:.1f} s)"
-
-
-def _is_build(path: Path) -> bool:
-    return (path / CONFIG_FILE).exists() and (path / WEIGHTS_FILE).exists()
-
-
-def _recipe_hash_of(path: Path) -> str | None:
-    try:
-        return json.loads((path / CONFIG_FILE).read_text())["pretrain"]["recipe_hash"]
-    except (OSError, ValueError, KeyError, TypeError):
-        return None
-
-
-def ensure_mini_backbone(preset: str = "default", build_if_missing: bool = True,
-                         progress: bool = True) -> EnsureResult:
-    """Find the default mini build (package, then cache) or build it into the cache once.
-
-    The packaged build is used only while it matches the current recipe of ``preset`` (a
-    recipe change makes it stale, and the cache path then holds the rebuilt one).
-    """
-    from mrest.pretrain.config import pretrain_preset
-
-    t0 = time.perf_counter()
-    recipe = pretrain_preset(preset).recipe_hash()
-    if _is_build(PACKAGED_DIR) and _recipe_hash_of(PACKAGED_DIR) == recipe:
-        return EnsureResult(PACKAGED_DIR, "packaged", time.perf_counter() - t0)
-    target = default_build_dir(preset)
-    if _is_build(target):
-        return EnsureResult(target, "reused", time.perf_counter() - t0)
-    if not build_if_missing:
-        raise FileNotFoundError(f"no mini VLM build at {target}; run `mrest pretrain-vlm`")
-    import shutil
-
-    from mrest.pretrain.pipeline import pretrain_mini
-
-    # Build into a private directory and rename: a crash never leaves a half-written build.
-    tmp = target.with_name(target.name + f".tmp{os.getpid()}")
-    if progress:
-        import sys
-
-        print(f"mini VLM: no build found; pretraining it once into {target} "
-              f"(preset {preset!r}; the default takes a few minutes on 2 CPU cores)",
-              file=sys.stderr, flush=True)
-    try:
-        pretrain_mini(pretrain_preset(preset), tmp, progress=progress)
-        if _is_build(target):  # another process finished first; keep its build
-            shutil.rmtree(tmp)
-        else:
-            tmp.replace(target)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return EnsureResult(target, "built", time.perf_counter() - t0)
-
-
 def build(path: str | os.PathLike | None = None, pretrained: bool = True,
           layers: tuple[int, ...] | None = None, freeze: bool = True,
           **tower: Any) -> MiniVLM:
-    """Factory behind ``build_backbone("mini", ...)``.
+    """A mini VLM from a directory, or with random weights.
 
-    ``path``: a directory written by ``mrest pretrain-vlm``. Without it, the default build is
-    used (and pretrained on first use, a few minutes on 2 cores: see
-    :func:`ensure_mini_backbone`). ``pretrained=False`` gives random weights of the tower
-    config ``**tower`` (e.g. ``width=32, depth=2, layers=(0, 1)``) for fast tests.
+    ``path``: a directory written by ``mrest pretrain-vlm``. ``pretrained=False`` gives random
+    weights of the tower config ``**tower`` (e.g. ``width=32, depth=2, layers=(0, 1)``) for
+    fast tests. ``build_backbone("mini", ...)`` is
+    :func:`mrest.pretrain.default_build.build`, which passes the default build's path when
+    none is given.
     """
     if not pretrained:
         if path is not None:
@@ -250,5 +172,6 @@ def build(path: str | os.PathLike | None = None, pretrained: bool = True,
     if tower:
         raise ValueError(f"tower options {sorted(tower)} only apply with pretrained=False")
     if path is None:
-        path = ensure_mini_backbone().path
+        raise ValueError("a pretrained mini VLM needs its directory (path=); "
+                         "build_backbone('mini') finds the default build")
     return load_mini(path, layers=layers, freeze=freeze)

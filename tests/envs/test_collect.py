@@ -7,8 +7,8 @@ import pytest
 
 import mrest.envs  # noqa: F401
 from mrest.cli import main
-from mrest.data.collect import CollectConfig, collect
 from mrest.data.store import Dataset
+from mrest.envs.collect import CollectConfig, collect
 
 FAST = {"episode_s": 4.0}
 
@@ -93,7 +93,7 @@ def test_action_noise_perturbs_execution_but_records_the_clean_expert_action(tmp
 
 def test_bursts_push_the_hand_off_its_path_and_record_the_expert_action(tmp_path):
     """A burst moves the executed target ~distance off the clean path; labels stay clean."""
-    from mrest.data.collect import BurstConfig
+    from mrest.envs.collect import BurstConfig
 
     clean = collect(CollectConfig(episodes=1, out=str(tmp_path / "clean"), env_kwargs=FAST),
                     progress=False)
@@ -114,7 +114,7 @@ def test_bursts_push_the_hand_off_its_path_and_record_the_expert_action(tmp_path
 def test_bursts_only_when_perturbable_and_keep_the_gripper_command() -> None:
     from types import SimpleNamespace
 
-    from mrest.data.collect import BurstConfig, _Bursts
+    from mrest.envs.collect import BurstConfig, _Bursts
 
     b = _Bursts(SimpleNamespace(control_hz=75.0), seed=1,
                 cfg=BurstConfig(rate_hz=75.0, distance_m=0.03, duration_s=0.2))

@@ -209,7 +209,6 @@ def _worker_init(suite: str, split: str, env_kwargs: dict[str, Any],
     if one_thread:  # K workers on K cores: no extra BLAS / software-GL raster threads each
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         os.environ.setdefault("LP_NUM_THREADS", "0")  # llvmpipe: rasterise in this thread
-    import mrest.envs  # noqa: F401  (MUJOCO_GL before mujoco)
     from mrest.envs.suites import make_env, make_expert
 
     env = make_env(suite, split=split, **env_kwargs)
@@ -263,7 +262,6 @@ def _next_attempt(writer: Any, base_seed: int) -> int:
 
 def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
     """Record ``cfg.episodes`` expert episodes into ``cfg.out``; returns a summary."""
-    import mrest.envs  # noqa: F401
     from mrest.data.store import DatasetWriter
     from mrest.envs.suites import make_env
 
