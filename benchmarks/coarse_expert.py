@@ -18,7 +18,7 @@ def main() -> None:
                    default=["train", "heldout-visual", "heldout-geometry"])
     args = p.parse_args()
     import mrest.envs  # noqa: F401
-    from mrest.envs.experts.evaluate import evaluate_expert
+    from mrest.envs.expert_eval import evaluate_expert
 
     out = []
     for split in args.splits:

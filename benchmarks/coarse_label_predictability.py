@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 from mrest.envs.collect import _action_perturber
-from mrest.envs.experts.evaluate import episode_seed
+from mrest.envs.expert_eval import episode_seed
 from mrest.envs.suites.coarse import CoarseEnv
 from mrest.envs.suites.coarse_tasks import TASKS
 

@@ -24,7 +24,7 @@ os.environ.setdefault("LP_NUM_THREADS", "0")  # llvmpipe rasterises in the calli
 def _run(episodes: int, seed: int, **env_kwargs) -> dict:
     import mrest.envs  # noqa: F401
     from mrest.envs.collect import record_episode
-    from mrest.envs.experts.evaluate import episode_seed
+    from mrest.envs.expert_eval import episode_seed
     from mrest.envs.suites import make_env, make_expert
 
     env = make_env("coarse", **env_kwargs)

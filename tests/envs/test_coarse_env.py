@@ -8,7 +8,7 @@ import pytest
 
 import mrest.envs  # noqa: F401
 from mrest.envs import objects as lib
-from mrest.envs.experts.evaluate import run_expert_episode
+from mrest.envs.expert_eval import run_expert_episode
 from mrest.envs.experts.pick_place import PickPlaceExpert
 from mrest.envs.suites.coarse import CoarseEnv, make_config
 

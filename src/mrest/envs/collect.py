@@ -1,7 +1,7 @@
 """Record scripted-expert demonstrations of any registered suite into the multi-rate store.
 
 Attempt ``i`` of a run with base seed ``s`` resets the env with
-:func:`mrest.envs.experts.evaluate.episode_seed` ``(s, i)``. Workers run attempts in parallel and
+:func:`mrest.envs.expert_eval.episode_seed` ``(s, i)``. Workers run attempts in parallel and
 send finished episodes to the parent, which consumes them **in attempt order** and writes the
 first ``episodes`` kept ones; so any number of workers writes exactly the episodes one worker
 would. By default only successful expert episodes are kept (``keep_failures`` keeps all). When
@@ -224,7 +224,7 @@ def _worker_run(args: tuple[int, int]) -> EpisodeRecord:
 
 def _attempt_results(cfg: CollectConfig, first_attempt: int, max_attempts: int):
     """Yield EpisodeRecords in attempt order, running ``cfg.workers`` processes if > 1."""
-    from mrest.envs.experts.evaluate import episode_seed
+    from mrest.envs.expert_eval import episode_seed
 
     attempts = ((i, episode_seed(cfg.seed, i))
                 for i in range(first_attempt, first_attempt + max_attempts))

@@ -7,7 +7,7 @@ Two named seed sets keep choosing apart from reporting (``../shared/DESIGN.md``,
 success"): ``validation`` seeds are for deciding between variants, ``test`` seeds for the
 figures that are reported. They are disjoint by construction (validation seeds are even, test
 seeds odd), and both lie at or above 2**32, where no collection seed lies
-(:func:`mrest.envs.experts.evaluate.episode_seed` gives 32-bit seeds), so no evaluation episode
+(:func:`mrest.envs.expert_eval.episode_seed` gives 32-bit seeds), so no evaluation episode
 is a training scene.
 """
 
