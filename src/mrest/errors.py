@@ -1,7 +1,7 @@
 """Error types for bad input (ground layer: any module may import them, no upward import).
 
 Library layers raise their own subclasses of :class:`InputError` (a ``ValueError``):
-:class:`ConfigError` here, ``CheckpointError`` (:mod:`mrest.checkpoints.store`),
+:class:`ConfigError` here, ``CheckpointError`` (:mod:`mrest.checkpoints.format`),
 ``DatasetError`` (:mod:`mrest.data.errors`), ``SuiteError`` and ``ResultsError``
 (:mod:`mrest.eval.errors`), ``OutputPathError`` (:mod:`mrest.outputs`). Their message says
 what is wrong and where (the file, the setting, the flag).
