@@ -13,7 +13,11 @@ within ``--near`` ticks of an expert open/close switch (where the grasp is decid
         --heldout-data /tmp/heldout
 
 Prints JSON: per set, motion MSE (normalised units, as the loss), gripper accuracy overall and
-near switches.
+near switches, and how far the policy's own estimates of where things are lie from the truth
+(metadata labels, as the auxiliary losses use them): the keypoint tokens' world (x, y) of the
+named object and of its goal, per third-person image, and the wrist stage's object-minus-hand
+offset, per wrist image, overall and where the object is within 3 cm of the hand (the last
+centimetres of a grasp). Medians and 90th percentiles in centimetres.
 """
 
 from __future__ import annotations
@@ -38,14 +42,14 @@ def fit_on(policy, data: str, max_episodes: int, near: int, batch: int = 256) ->
     items = np.concatenate(td.groups)
     mse, correct, total, near_ok, near_n = 0.0, 0, 0, 0, 0
     gi = policy.normalizer.discrete_gripper
+    errs: dict[str, list[np.ndarray]] = {"object_xy": [], "goal_xy": [], "wrist_offset": [],
+                                         "wrist_offset_within_3cm": []}
     for i in range(0, len(items), batch):
-        b = td.make_batch(items[i:i + batch].tolist(), policy.tp_stream)
+        b = td.make_batch(items[i:i + batch].tolist())
         with torch.no_grad():
-            slow = policy.slow_forward(b.slow)
-            mid = policy.mid_forward(b.mid, slow[b.mid_to_slow],
-                                     b.mid.upstream_missing.get(policy.slow_name))
-            raw = policy.fast_raw(b.fast, mid[b.fast_to_mid],
-                                  b.fast.upstream_missing.get(policy.mid_name))
+            parts = policy.batch_parts(b)
+            raw = parts[policy.head_stage]["raw"]
+        _localisation_errors(policy, b, parts, errs)
         raw = raw.view(len(raw), policy.horizon, policy.action_dim)[:, 0]
         act = b.action if b.action.dim() == 2 else b.action[:, 0]
         target = policy.normalizer.normalize(policy.action_stream, act)
@@ -62,7 +66,38 @@ def fit_on(policy, data: str, max_episodes: int, near: int, batch: int = 256) ->
     return {"episodes": len(eps), "ticks": total, "motion_mse": mse / total,
             "gripper_acc": correct / total if gi is not None else None,
             "gripper_acc_near_switch": near_ok / near_n if near_n else None,
-            "near_switch_ticks": near_n}
+            "near_switch_ticks": near_n,
+            "localisation_cm": {k: _summary_cm(v) for k, v in errs.items()}}
+
+
+def _localisation_errors(policy, b, parts, errs: dict[str, list[np.ndarray]]) -> None:
+    """Append per-row errors (m) of the keypoint tokens and the wrist offset to ``errs``."""
+    from mrest.models.policy import WRIST_OFFSET_SCALE_M
+
+    k = policy.n_keypoints
+    if k and b.keypoints is not None and b.keypoint_valid is not None:
+        xy = policy.keypoint_head(parts[policy.vlm_stage]["tokens"][:, -k:])   # (Bv, K, 2)
+        e = (xy - b.keypoints[:, :k]).norm(dim=-1).numpy()                      # (Bv, K)
+        v = b.keypoint_valid[:, :k].numpy()
+        errs["object_xy"].append(e[v[:, 0], 0])
+        if k > 1:
+            errs["goal_xy"].append(e[v[:, 1], 1])
+    if policy.wrist_offset is not None and b.wrist_offset is not None:
+        fused = parts[policy.wrist_stage]["fused"]
+        pred = policy.wrist_offset(fused[:, 1]) * WRIST_OFFSET_SCALE_M           # (Bw, 2)
+        e = (pred - b.wrist_offset).norm(dim=-1).numpy()
+        v = b.wrist_offset_valid.numpy()
+        near = b.wrist_offset.norm(dim=-1).numpy() < 0.03
+        errs["wrist_offset"].append(e[v])
+        errs["wrist_offset_within_3cm"].append(e[v & near])
+
+
+def _summary_cm(chunks: list[np.ndarray]) -> dict[str, float] | None:
+    e = np.concatenate(chunks) if chunks else np.zeros(0)
+    if not e.size:
+        return None
+    return {"n": int(e.size), "median": round(float(np.median(e)) * 100, 2),
+            "p90": round(float(np.percentile(e, 90)) * 100, 2)}
 
 
 def _near_switch(td: TrainData, items: np.ndarray, near: int) -> np.ndarray:

@@ -19,7 +19,8 @@ import time
 import torch
 
 from mrest.configs import preset
-from mrest.models.factory import DEFAULT_STAGES, build_policy
+from mrest.envs.suites.coarse import default_stages
+from mrest.models.factory import build_policy
 from mrest.models.vlm import build_backbone
 from mrest.policy_api import StageInputs
 from mrest.streams import StreamKind, StreamSpec
@@ -60,7 +61,7 @@ def measure(name: str, repeats: int, tmp: str) -> dict:
         vlm = build_backbone("mini", pretrained=False)
         streams = coarse_streams(96, 64)
         vlm_desc = "mini default architecture (random init, 64 px)"
-    policy = build_policy(cfg, streams, DEFAULT_STAGES, backbone=vlm).eval()
+    policy = build_policy(cfg, streams, default_stages(), backbone=vlm).eval()
     instr = ["pick up the red block"]
     policy.text_embedding(instr)  # memoised per instruction, as at run time
     tp = streams["third_person_rgb"].shape

@@ -27,7 +27,7 @@ import torch
 
 from mrest.configs import apply_overrides, preset
 from mrest.data.store import Dataset
-from mrest.models.factory import build_policy, suite_stages
+from mrest.models.factory import build_policy, policy_stages
 from mrest.train.data import TrainData
 from mrest.train.feature_cache import FeatureCache
 from mrest.train.loop import fit_to_data, train_step
@@ -75,7 +75,8 @@ def main() -> None:
     ds = Dataset.open(args.data, validate=False)
     with TemporaryDirectory() as tmp:
         vlm, vlm_desc = vlm_for_cpu_preset("mini", tmp)
-        policy = build_policy(cfg, ds.streams, suite_stages(ds.suite, ds.streams), backbone=vlm)
+        policy = build_policy(cfg, ds.streams, policy_stages(cfg, ds.suite, ds.streams),
+                              backbone=vlm, suite=ds.suite)
         use = ds.episodes_in_split("train")[:args.episodes] if args.episodes else None
         tdata = TrainData(ds, policy.stages, episodes=use)
         fit_to_data(cfg, policy, tdata)  # normaliser, keypoint centre, loss weights
@@ -104,7 +105,7 @@ def main() -> None:
                     acc.clear()  # step 0 warms up
                 gc.collect()
                 marks = [time.perf_counter()]
-                b = tdata.make_batch(batches[i], pol.tp_stream, c, dedupe=grouped)
+                b = tdata.make_batch(batches[i], c, dedupe=grouped)
                 marks.append(time.perf_counter())
                 train_step(pol, opt, b, params, cfg.train.grad_clip, marks)
                 for k, a, z in zip(("batch_assembly", "forward", "backward", "clip_and_adamw"),

@@ -31,7 +31,7 @@ import torch
 
 from mrest.configs import apply_overrides, preset
 from mrest.data.store import Dataset
-from mrest.models.factory import build_policy, suite_stages
+from mrest.models.factory import build_policy, policy_stages
 from mrest.models.vlm import build_backbone
 from mrest.train.data import TrainData
 from mrest.train.feature_cache import FeatureCache
@@ -80,7 +80,7 @@ class Arm:
     def step(self, i: int) -> None:
         idx = self.batches[i]
         marks = [time.perf_counter()]
-        batch = self.tdata.make_batch(idx, self.policy.tp_stream, self.cache,
+        batch = self.tdata.make_batch(idx, self.cache,
                                       dedupe=self.grouped)
         marks.append(time.perf_counter())
         train_step(self.policy, self.opt, batch, self.params, self.tcfg.grad_clip, marks)
@@ -88,8 +88,9 @@ class Arm:
             for k, a, b in zip(PARTS, marks[:-1], marks[1:], strict=True):
                 self.parts[k] += b - a
             self.n += len(idx)
-            self.mids += len(batch.mid.instruction)
-            self.slows += len(batch.slow.instruction)
+            names = [st.name for st in self.policy.stages]
+            self.mids += len(batch.inputs[names[-2]].instruction)
+            self.slows += len(batch.inputs[names[0]].instruction)
 
     def result(self) -> dict:
         steps = len(self.batches) - 1
@@ -122,7 +123,8 @@ def main() -> None:
                                                                         args.episodes)
         ds = Dataset.open(data, validate=False)
         vlm, vlm_desc = vlm_for_cpu_preset(args.vlm, tmp)
-        policy = build_policy(cfg, ds.streams, suite_stages(ds.suite, ds.streams), backbone=vlm)
+        policy = build_policy(cfg, ds.streams, policy_stages(cfg, ds.suite, ds.streams),
+                              backbone=vlm, suite=ds.suite)
         use = None
         if args.data and args.episodes:
             use = ds.episodes_in_split("train")[:args.episodes]

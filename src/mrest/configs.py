@@ -193,11 +193,31 @@ class TrainConfig:
 
 
 @dataclass
+class StagesConfig:
+    """Edits of the stage chain that the dataset's suite record declares (``mrest.stage_chain``).
+
+    The chain trained is the suite's (e.g. MT-Coarse: slow 5 Hz third person, mid 20 Hz wrist,
+    fast 75 Hz force-torque + proprio) with these edits; the checkpoint stores the result and
+    evaluation and the runtime read it from there. Empty = the suite's chain as recorded."""
+
+    rate_hz: dict[str, float] = field(default_factory=dict)
+    """stage -> tick rate (Hz): ``stages.rate_hz=mid:10`` or ``stages.rate_hz.mid=10``."""
+    single_rate_hz: float | None = None
+    """Every stage at this one rate (the paper's single-rate temporal baselines: 5 or 20)."""
+    latency_ms: dict[str, float] = field(default_factory=dict)
+    """stage -> output latency (ms) trained with (latency-aware setting; 0 = ideal)."""
+    drop_streams: tuple[str, ...] = ()
+    """Streams no stage reads (spatial ablations: ``wrist_rgb``, ``third_person_rgb``,
+    ``force_torque``); a stage left without streams is removed from the chain."""
+
+
+@dataclass
 class Config:
     """Everything ``mrest train`` needs besides the data."""
 
     preset: str = "paper"
     """Name of the preset this config started from."""
+    stages: StagesConfig = field(default_factory=StagesConfig)
     vlm: VLMConfig = field(default_factory=VLMConfig)
     policy: PolicyConfig = field(default_factory=PolicyConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
@@ -302,6 +322,15 @@ def parse_value(text: str, tp: Any, key: str = "") -> Any:
             return tp(text)
         except ValueError:
             raise ValueError(f"{key}: expected {tp.__name__}, got {text!r}") from None
+    if typing.get_origin(tp) is dict:
+        key_tp, val_tp = typing.get_args(tp)
+        out = {}
+        for part in (p.strip() for p in text.split(",") if p.strip()):
+            if ":" not in part:
+                raise ValueError(f"{key}: expected name:value pairs, got {text!r}")
+            k, v = part.split(":", 1)
+            out[parse_value(k, key_tp, key)] = parse_value(v, val_tp, key)
+        return out
     if typing.get_origin(tp) is tuple:
         args = typing.get_args(tp)
         parts = [p for p in text.replace("(", "").replace(")", "").split(",") if p.strip()]
@@ -322,6 +351,8 @@ def apply_overrides(cfg: Config, overrides: list[str]) -> Config:
         key, text = item.split("=", 1)
         *path, leaf = key.strip().split(".")
         obj: Any = cfg
+        if _set_dict_entry(cfg, path, leaf, text, key):
+            continue
         for part in path:
             if not dataclasses.is_dataclass(obj) or not hasattr(obj, part):
                 raise ValueError(f"unknown config section {part!r} in {key!r}")
@@ -336,6 +367,23 @@ def apply_overrides(cfg: Config, overrides: list[str]) -> Config:
             raise ValueError(f"{key!r} is a section; set one of its fields")
         setattr(obj, leaf, parse_value(text, tp, key))
     return cfg.validate()
+
+
+def _set_dict_entry(cfg: Config, path: list[str], leaf: str, text: str, key: str) -> bool:
+    """``section.dict_field.name=value`` sets one entry of a dict field; False if ``path``
+    does not name a dict field."""
+    if len(path) != 2 or not hasattr(cfg, path[0]):
+        return False
+    obj = getattr(cfg, path[0])
+    if not dataclasses.is_dataclass(obj) or path[1] not in {f.name for f in
+                                                           dataclasses.fields(obj)}:
+        return False
+    tp = typing.get_type_hints(type(obj))[path[1]]
+    if typing.get_origin(tp) is not dict:
+        return False
+    key_tp, val_tp = typing.get_args(tp)
+    getattr(obj, path[1])[parse_value(leaf, key_tp, key)] = parse_value(text, val_tp, key)
+    return True
 
 
 # --- validation ---------------------------------------------------------------------------
@@ -357,6 +405,9 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
     "policy.head_layers": (0, math.inf, True),
     "policy.action_chunk": (1, math.inf, True),
     "policy.chunk_decay": (0.0, math.inf, True),
+    "stages.rate_hz": (0.0, math.inf, False),
+    "stages.single_rate_hz": (0.0, math.inf, False),
+    "stages.latency_ms": (0.0, math.inf, True),
     "augment.resize_ratio": (1.0, math.inf, True),
     "augment.shift_ratio": (0.0, 0.5, True),
     "augment.third_person_offsets": (1, math.inf, True),
@@ -399,11 +450,12 @@ def config_errors(cfg: Config) -> list[str]:
     """Every problem with ``cfg``, one line each naming the field: non-finite numbers,
     out-of-range values, unknown names, incompatible combinations."""
     errors: list[str] = []
-    for section in ("vlm", "policy", "augment", "train"):
+    for section in ("stages", "vlm", "policy", "augment", "train"):
         obj = getattr(cfg, section)
         for f in dataclasses.fields(obj):
             key, value = f"{section}.{f.name}", getattr(obj, f.name)
-            values = value if isinstance(value, tuple) else (value,)
+            values = (tuple(value.values()) if isinstance(value, dict) else
+                      value if isinstance(value, tuple) else (value,))
             if any(isinstance(v, float) and not math.isfinite(v) for v in values):
                 errors.append(f"{key} must be a finite number, got {value!r}")
                 continue

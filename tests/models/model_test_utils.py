@@ -50,5 +50,6 @@ def random_train_batch(instruction: str, bs: int = 2, bm: int = 3, bf: int = 6) 
                        upstream_missing={"mid": torch.zeros(bf, dtype=torch.bool)})
     action = torch.randn(bf, 4, generator=g)
     action[:, 3] = (action[:, 3] > 0).float() * 2 - 1
-    return TrainBatch(slow=slow, mid=mid, fast=fast, mid_to_slow=torch.tensor([0, 0, 1]),
-                      fast_to_mid=torch.tensor([0, 0, 1, 1, 2, 2]), action=action)
+    return TrainBatch(inputs={"slow": slow, "mid": mid, "fast": fast},
+                      rows={"mid": torch.tensor([0, 0, 1]),
+                            "fast": torch.tensor([0, 0, 1, 1, 2, 2])}, action=action)

@@ -27,10 +27,12 @@ def make_policy(clip_dir, first_person="wrist_rgb", latency=(0.0, 0.0, 0.0), ft_
                 action_chunk=1, target_lead=None) -> MResTPolicy:
     from dataclasses import replace
 
-    from mrest.models.factory import with_ft_window
+    from mrest.stage_chain import resolve_chain
+    from mrest.streams import StreamKind
 
     streams = tiny_streams(first_person=first_person)
-    stages = with_ft_window(tiny_stages(first_person, latency), streams, ft_window)
+    stages = resolve_chain(tiny_stages(first_person, latency), streams,
+                           windows={StreamKind.FORCE_TORQUE: ft_window})
     torch.manual_seed(0)
     vlm = build_backbone("hf-clip", path=clip_dir)
     cfg = replace(tiny_policy_cfg(), ft_window=ft_window, target_token=target_token,
@@ -106,7 +108,7 @@ def test_staged_with_caching_equals_monolithic(tiny_clip_dir, latency, target):
             si = inputs_from(data, {k: tuple(v[max(s, 0)]) for k, v in slow.stream_idx.items()})
             fi.upstream_missing["mid"] = torch.tensor([m < 0])
             mi.upstream_missing["slow"] = torch.tensor([s < 0])
-            mono.append(p.monolithic_action(si, mi, fi))
+            mono.append(p.monolithic_action({"slow": si, "mid": mi, "fast": fi}))
     assert len(staged) == len(mono) == len(fast) > 50
     assert any(fast.upstream_tick["mid"] < 0) == (latency[1] > 0)
     for a, b in zip(staged, mono, strict=True):

@@ -85,7 +85,8 @@ def test_keypoint_loss_trains_the_target_and_goal_queries():
     p.keypoint_loss_weight = 0.0
     _, info = p(batch)
     assert "loss_keypoint" not in info and "loss_wrist_offset" not in info
-    assert p.mid_forward(batch.mid, p.slow_forward(batch.slow)[batch.mid_to_slow],
+    mid, slow = batch.inputs["mid"], batch.inputs["slow"]
+    assert p.mid_forward(mid, p.slow_forward(slow)[batch.rows["mid"]],
                          None).shape[1] == 4                         # 2 CLS + target + goal
 
 

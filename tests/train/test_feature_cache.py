@@ -25,13 +25,14 @@ def test_cached_features_equal_recomputed(tmp_path, clip_dir, dataset):
     policy.eval()
     idx = tdata.epoch_batches(0, 8, grouped=True, seed=0)[0]
     choice = torch.arange(len(idx)) % cache.num_offsets
-    b_cached = tdata.make_batch(idx, policy.tp_stream, cache, offset_choice=choice)
-    b_raw = tdata.make_batch(idx, policy.tp_stream, None)
-    ns = b_raw.slow.streams[policy.tp_stream].shape[0]
+    b_cached = tdata.make_batch(idx, cache, offset_choice=choice)
+    b_raw = tdata.make_batch(idx, None)
+    slow = b_raw.inputs[policy.vlm_stage]
+    ns = slow.streams[policy.tp_stream].shape[0]
     offs = torch.tensor(policy.tp_offsets)[choice[:ns]]
-    direct = policy.vlm_features(b_raw.slow.streams[policy.tp_stream][:, -1], offs)
-    assert b_cached.slow_features.shape == direct.shape
-    torch.testing.assert_close(b_cached.slow_features, direct, atol=2e-2, rtol=1e-2)
+    direct = policy.vlm_features(slow.streams[policy.tp_stream][:, -1], offs)
+    assert b_cached.vlm_features.shape == direct.shape
+    torch.testing.assert_close(b_cached.vlm_features, direct, atol=2e-2, rtol=1e-2)
     # centre offset (index 0) is the eval view
     assert policy.tp_offsets[0] == policy.tp_geom.center
 

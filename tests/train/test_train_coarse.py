@@ -54,7 +54,7 @@ def test_keypoint_labels_of_coarse_episodes_match_the_scene(coarse_data):
 
     ds = Dataset.open(coarse_data)
     td = TrainData(ds, default_stages("coarse"))
-    b = td.make_batch(np.concatenate(td.groups).tolist(), "third_person_rgb")
+    b = td.make_batch(np.concatenate(td.groups).tolist())
     for e in td.episodes:
         meta = ds.episodes[e].meta
         assert 0 < meta["target_moved_ns"] < ds.episodes[e].duration_ns

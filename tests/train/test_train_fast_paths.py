@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from mrest.data.store import Dataset
-from mrest.models.factory import DEFAULT_STAGES
+from mrest.data.synthetic import synthetic_stages
 from mrest.train.data import TrainData
 from mrest.train.optim import make_optimizer
 from mrest.train.ram_streams import RamStream
@@ -20,22 +20,22 @@ def _stage_tensors(si) -> dict[str, torch.Tensor]:
 
 def test_images_in_ram_give_the_same_batches(dataset):
     ds = Dataset.open(dataset)
-    plain, held = TrainData(ds, DEFAULT_STAGES), TrainData(ds, DEFAULT_STAGES)
+    plain, held = TrainData(ds, synthetic_stages()), TrainData(ds, synthetic_stages())
     streams = ["wrist_rgb", "third_person_rgb"]
     assert not held.preload_images(streams, max_bytes=1000)  # over the cap: nothing held
     assert not held._ram
     assert held.preload_images(streams, max_bytes=2**30)
     for grouped in (True, False):
         for idx in plain.epoch_batches(0, 16, grouped, 0, steps=4):
-            a = plain.make_batch(idx, "third_person_rgb", dedupe=grouped)
-            b = held.make_batch(idx, "third_person_rgb", dedupe=grouped)
-            for sa, sb in ((a.slow, b.slow), (a.mid, b.mid), (a.fast, b.fast)):
+            a = plain.make_batch(idx, dedupe=grouped)
+            b = held.make_batch(idx, dedupe=grouped)
+            assert a.inputs.keys() == b.inputs.keys()
+            for sa, sb in ((a.inputs[n], b.inputs[n]) for n in a.inputs):
                 ta, tb = _stage_tensors(sa), _stage_tensors(sb)
                 assert ta.keys() == tb.keys()
                 assert all(torch.equal(ta[k], tb[k]) for k in ta)
             assert torch.equal(a.action, b.action)
-            assert torch.equal(a.fast_to_mid, b.fast_to_mid)
-            assert torch.equal(a.mid_to_slow, b.mid_to_slow)
+            assert all(torch.equal(a.rows[n], b.rows[n]) for n in a.rows)
 
 
 def _params() -> list[torch.nn.Parameter]:

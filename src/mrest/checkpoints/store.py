@@ -28,6 +28,7 @@ from mrest.checkpoints.format import (
     sha256_file,
 )
 from mrest.configs import Config
+from mrest.models.factory import vlm_camera
 from mrest.models.policy import MResTPolicy
 from mrest.models.vlm import build_backbone
 from mrest.streams import StageSpec, StreamSpec, TargetLead
@@ -137,7 +138,8 @@ def load_policy(path: str | os.PathLike, map_location: str | torch.device = "cpu
             f"with ({want}); point vlm_path at the original weights")
     policy = MResTPolicy(cfg.policy, streams, stages, backbone, augment=cfg.augment,
                          finetune_vlm=finetuned, action_stream=doc["action_stream"],
-                         target_lead=TargetLead.from_suite(doc.get("suite")))
+                         target_lead=TargetLead.from_suite(doc.get("suite")),
+                         vlm_stream=vlm_camera(doc.get("suite"), streams))
     state = load_weights(ckpt)
     missing, unexpected = policy.load_state_dict(state, strict=False)
     missing = [k for k in missing if finetuned or not k.startswith("backbone.")]

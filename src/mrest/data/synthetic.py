@@ -107,7 +107,9 @@ def write_synthetic_dataset(path: str | Path, episodes: int = 3, seconds: float 
 
     path = Path(path)
     specs = synthetic_streams(image_hw, camera_hz, sensor_hz, action_hz)
-    suite = {"name": "synthetic", "tasks": [t for t, _ in SYNTHETIC_TASKS]}
+    # the synthetic suite declares its chain like every suite does (its record is the owner)
+    suite = {"name": "synthetic", "tasks": [t for t, _ in SYNTHETIC_TASKS],
+             "default_stages": [st.to_dict() for st in synthetic_stages()]}
     rng = np.random.default_rng(seed)
     with DatasetWriter.open_or_create(path, specs, suite, durable=durable) as w:
         for _ in range(episodes):

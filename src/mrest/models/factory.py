@@ -2,20 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
 from typing import Any
 
 from mrest.configs import Config, VLMConfig
 from mrest.models.policy import MResTPolicy
 from mrest.models.vlm import VLMBackbone, build_backbone
+from mrest.stage_chain import resolve_chain, suite_chain
 from mrest.streams import StageSpec, StreamKind, StreamSpec, TargetLead
-
-DEFAULT_STAGES = (
-    StageSpec("slow", 5.0, ("third_person_rgb",)),
-    StageSpec("mid", 20.0, ("wrist_rgb",), ("slow",)),
-    StageSpec("fast", 75.0, ("force_torque", "proprio"), ("mid",)),
-)
-"""The paper's chain over MT-Coarse's stream names; used when a suite declares no stages."""
 
 
 def resolve_backend(vlm: VLMConfig) -> tuple[str, dict[str, Any]]:
@@ -57,43 +50,39 @@ def _resolved_weights_path(backend: str, kwargs: dict[str, Any], backbone: VLMBa
     return None
 
 
-def suite_stages(suite: dict[str, Any], streams: dict[str, StreamSpec]) -> tuple[StageSpec, ...]:
-    """Stages from the suite metadata (``"stages"``: list of StageSpec dicts), else defaults."""
-    raw = suite.get("stages") or suite.get("default_stages")
-    if raw:
-        return tuple(StageSpec.from_dict(d) for d in raw)
-    missing = {s for st in DEFAULT_STAGES for s in st.streams} - set(streams)
-    if missing:
-        raise ValueError(f"suite {suite.get('name')!r} declares no stages and lacks the default "
-                         f"streams {sorted(missing)}; add 'stages' to its metadata")
-    return DEFAULT_STAGES
+def policy_stages(cfg: Config, suite: dict[str, Any], streams: dict[str, StreamSpec]
+                  ) -> tuple[StageSpec, ...]:
+    """The chain a policy trains with: the suite record's chain edited by ``cfg.stages``, with
+    the last stage's input windows from ``policy.ft_window`` / ``policy.proprio_window``."""
+    st = cfg.stages
+    return resolve_chain(suite_chain(suite, streams), streams, rate_hz=st.rate_hz,
+                         single_rate_hz=st.single_rate_hz, latency_ms=st.latency_ms,
+                         drop_streams=st.drop_streams,
+                         windows={StreamKind.FORCE_TORQUE: cfg.policy.ft_window,
+                                  StreamKind.PROPRIO: cfg.policy.proprio_window})
 
 
-def with_ft_window(stages: tuple[StageSpec, ...], streams: dict[str, StreamSpec], k: int,
-                   proprio_k: int = 1) -> tuple[StageSpec, ...]:
-    """Make the last stage read the last ``k`` samples of its force-torque stream(s) and the
-    last ``proprio_k`` of its proprioception."""
-    want = {StreamKind.FORCE_TORQUE: k, StreamKind.PROPRIO: proprio_k}
-    fast = stages[-1]
-    hist = dict(fast.history)
-    for s in fast.streams:
-        n = want.get(streams[s].kind, 1)
-        if n > 1:
-            hist[s] = n
-    if hist == dict(fast.history):
-        return stages
-    return (*stages[:-1], replace(fast, history=hist))
+def vlm_camera(suite: dict[str, Any] | None, streams: dict[str, StreamSpec]) -> str | None:
+    """The stream the frozen VLM reads: the suite chain's first camera (its slow stage's), so
+    a chain without it (an ablation) is never mistaken for one whose wrist camera is it."""
+    if not suite or not (suite.get("stages") or suite.get("default_stages")):
+        return None
+    for st in suite_chain(suite, streams):
+        rgb = [s for s in st.streams if streams[s].kind == StreamKind.RGB]
+        if rgb:
+            return rgb[0]
+    return None
 
 
 def build_policy(cfg: Config, streams: dict[str, StreamSpec], stages: tuple[StageSpec, ...],
                  backbone: VLMBackbone | None = None,
                  suite: dict[str, Any] | None = None) -> MResTPolicy:
-    """The MResT policy for ``streams`` and ``stages`` (ft window from the config applied);
-    ``suite`` is the data's suite metadata (the target lead of ``policy.target_relative``)."""
+    """The MResT policy for ``streams`` and ``stages`` (:func:`policy_stages`); ``suite`` is
+    the data's suite record (which camera the VLM reads; the target lead of
+    ``policy.target_relative``)."""
     if backbone is None:
         backbone, _ = build_vlm(cfg.vlm)
-    stages = with_ft_window(tuple(stages), streams, cfg.policy.ft_window,
-                            cfg.policy.proprio_window)
-    return MResTPolicy(cfg.policy, streams, stages, backbone, augment=cfg.augment,
+    return MResTPolicy(cfg.policy, streams, tuple(stages), backbone, augment=cfg.augment,
                        finetune_vlm=cfg.vlm.finetune,
-                       target_lead=TargetLead.from_suite(suite))
+                       target_lead=TargetLead.from_suite(suite),
+                       vlm_stream=vlm_camera(suite, streams))

@@ -8,9 +8,14 @@
     fast (e.g. 75 Hz)  force-torque + proprio (windowed) -> linear (B, W);
                        concat with the two CLS (B, 3W) -> MLP -> action in env units
 
-Stream names come from the stage specs (stage 0, 1, 2 = slow, mid, fast), never from constants.
-Missing inputs (mask True) are replaced by learned "missing" embeddings. The normaliser lives
-inside (``self.normalizer``). Training, evaluation and the runtime call the same per-stage code.
+Stream names come from the stage specs, never from constants, and the parts run where the chain
+puts their inputs (:func:`stage_roles`): a chain without the wrist camera runs the camera
+transformers in the VLM's stage with a learned constant for the wrist tokens, one without the
+third-person camera feeds them a learned constant for its tokens, one without force-torque
+embeds proprio alone, and a chain whose stages all tick at one rate is the single-rate
+baseline. Missing inputs (mask True) are replaced by learned "missing" embeddings. The
+normaliser lives inside (``self.normalizer``). Training, evaluation and the runtime call the
+same per-stage code.
 """
 
 from __future__ import annotations
@@ -43,36 +48,35 @@ WRIST_OFFSET_SCALE_M = 0.05
 
 @dataclass
 class TrainBatch:
-    """A rate-aware training batch: distinct slow rows, distinct mid rows, all fast rows.
+    """A rate-aware training batch: for every stage, the distinct ticks its rows need.
 
-    Grouping means each wrist frame passes the CNN once per group of fast ticks that share
-    its mid tick, and each slow tick's tokens are computed (or read from the cache) once.
+    Grouping means each wrist frame passes the CNN once per group of control ticks that share
+    its tick, and each third-person tick's tokens are computed (or read from the cache) once.
+    The last stage has one row per control tick; every other stage one row per distinct tick
+    of it among them; ``rows`` maps each stage's rows to its upstream stage's rows.
     """
 
-    slow: StageInputs
-    """Bs distinct slow ticks (third-person images; may be empty when features are given)."""
-    mid: StageInputs
-    """Bm distinct mid ticks; ``upstream_missing[slow]`` (Bm,) says if no slow output existed."""
-    fast: StageInputs
-    """Bf control ticks; ``upstream_missing[mid]`` (Bf,)."""
-    mid_to_slow: torch.Tensor
-    """(Bm,) long: row of ``slow`` each mid row reads (any valid row where missing)."""
-    fast_to_mid: torch.Tensor
-    """(Bf,) long: row of ``mid`` each fast row reads."""
+    inputs: dict[str, StageInputs]
+    """stage -> its B_stage distinct ticks; ``upstream_missing[up]`` (B_stage,) says where no
+    output of the upstream stage existed yet."""
+    rows: dict[str, torch.Tensor]
+    """stage with an upstream -> (B_stage,) long: the upstream row each of its rows reads (any
+    valid row where missing)."""
     action: torch.Tensor
     """(Bf, A) float32 action labels in env units; (Bf, H, A) for a chunking policy."""
     action_valid: torch.Tensor | None = None
     """(Bf, H) bool: chunk labels inside their episode (None = all)."""
-    slow_features: torch.Tensor | None = None
-    """(Bs, L, N, D) cached frozen VLM features of the chosen crop (None = compute them)."""
+    vlm_features: torch.Tensor | None = None
+    """(Bv, L, N, D) cached frozen VLM features of the VLM stage's rows, chosen crop (None =
+    compute them)."""
     keypoints: torch.Tensor | None = None
-    """(Bs, K, 2) world (x, y) labels of the keypoint queries per slow row (metres)."""
+    """(Bv, K, 2) world (x, y) labels of the keypoint queries per VLM-stage row (metres)."""
     keypoint_valid: torch.Tensor | None = None
-    """(Bs, K) bool: which labels hold at that slow row's image time."""
+    """(Bv, K) bool: which labels hold at that row's image time."""
     wrist_offset: torch.Tensor | None = None
-    """(Bm, 2) named object minus TCP, world (x, y) metres, per mid row's wrist image."""
+    """(Bw, 2) named object minus TCP, world (x, y) metres, per wrist-stage row's image."""
     wrist_offset_valid: torch.Tensor | None = None
-    """(Bm,) bool: which wrist offset labels hold."""
+    """(Bw,) bool: which wrist offset labels hold."""
     scenes: Any = None
     """Static scenes for the keypoint loss (``mrest.train.keypoint_scenes.SceneBatch``)."""
 
@@ -100,32 +104,88 @@ def _last(x: torch.Tensor) -> torch.Tensor:
     return x[:, -1]
 
 
+@dataclass(frozen=True)
+class StageRoles:
+    """Which stage of a chain runs which part of MResT (None = the chain has no such input)."""
+
+    vlm_stream: str | None
+    """Third-person camera, read by the frozen VLM."""
+    wrist_stream: str | None
+    """Wrist camera, read by the FiLM ResNet."""
+    vlm_stage: str | None
+    """Stage that runs the VLM and its adapter (the paper's slow stage)."""
+    wrist_stage: str | None
+    """Stage that runs the wrist CNN (the paper's mid stage)."""
+    fusion_stage: str | None
+    """Stage that runs the camera transformers: the wrist stage, else the VLM stage."""
+    head_stage: str
+    """The last stage: vector streams and the action head."""
+
+
+def stage_roles(stages: tuple[StageSpec, ...], streams: dict[str, StreamSpec],
+                vlm_stream: str | None = None) -> StageRoles:
+    """Assign MResT's parts to the stages of a linear chain by the streams they read.
+
+    A chain reads at most two cameras, each stage at most one; ``vlm_stream`` names the VLM's
+    (default: the first camera of the chain when it reads two, or its only one)."""
+    for i, st in enumerate(stages):
+        want = () if i == 0 else (stages[i - 1].name,)
+        if tuple(st.upstream) != want:
+            raise ValueError(f"MResT needs a linear chain: stage {st.name!r} must read "
+                             f"{list(want) or 'no upstream stage'}, got {list(st.upstream)}")
+    cams = [(st.name, s) for st in stages for s in st.streams
+            if streams[s].kind == StreamKind.RGB]
+    per_stage = [n for n in {n for n, _ in cams} if sum(1 for m, _ in cams if m == n) > 1]
+    if len(cams) > 2 or per_stage:
+        raise ValueError(f"MResT reads at most two cameras, one per stage; the chain reads "
+                         f"{[s for _, s in cams]}")
+    names = [s for _, s in cams]
+    if vlm_stream is None or vlm_stream not in streams:
+        vlm_stream = names[0] if names else None
+    tp = vlm_stream if vlm_stream in names else None
+    wrist = next((s for s in names if s != tp), None)
+    where = {s: n for n, s in cams}
+    vlm_stage, wrist_stage = where.get(tp) if tp else None, where.get(wrist) if wrist else None
+    order = [s.name for s in stages]
+    if vlm_stage and wrist_stage and order.index(vlm_stage) > order.index(wrist_stage):
+        raise ValueError(f"the VLM camera {tp!r} must be read no later than the wrist camera "
+                         f"{wrist!r} (stages {vlm_stage!r}, {wrist_stage!r})")
+    roles = StageRoles(tp, wrist, vlm_stage, wrist_stage, wrist_stage or vlm_stage,
+                       stages[-1].name)
+    idle = [n for n in order if n not in (roles.vlm_stage, roles.fusion_stage, roles.head_stage)]
+    if idle:
+        raise ValueError(f"stages {idle} read no camera and do not act: nothing to run there")
+    return roles
+
+
 class MResTPolicy(nn.Module):
     """Implements :class:`mrest.policy_api.StagedPolicy`; see the module docstring."""
 
     def __init__(self, cfg: PolicyConfig, streams: dict[str, StreamSpec],
                  stages: tuple[StageSpec, ...], backbone: VLMBackbone,
                  augment: AugmentConfig | None = None, finetune_vlm: bool = False,
-                 action_stream: str | None = None, target_lead: TargetLead | None = None):
+                 action_stream: str | None = None, target_lead: TargetLead | None = None,
+                 vlm_stream: str | None = None):
         """``target_lead``: where the suite's proprio carries the commanded target's lead
-        (needed by ``cfg.target_relative``; the training data's suite metadata has it)."""
+        (needed by ``cfg.target_relative``; the training data's suite metadata has it).
+        ``vlm_stream``: the camera the frozen VLM reads (:func:`stage_roles`; the factory takes
+        it from the suite record, so that a chain without it is told apart)."""
         super().__init__()
         validate_stages(stages, streams)
-        if len(stages) != 3:
-            raise ValueError(f"MResT needs 3 stages (slow, mid, fast), got {len(stages)}")
         self.cfg = cfg
         self.aug_cfg = augment or AugmentConfig(enabled=False)
         self.stages = tuple(stages)
         self.streams = dict(streams)
         self.finetune_vlm = bool(finetune_vlm)
-        slow, mid, fast = self.stages
-        self.slow_name, self.mid_name, self.fast_name = slow.name, mid.name, fast.name
-        self.tp_stream = self._single_rgb(slow)
-        self.wrist_stream = self._single_rgb(mid)
+        self.roles = roles = stage_roles(self.stages, self.streams, vlm_stream)
+        self.tp_stream, self.wrist_stream = roles.vlm_stream, roles.wrist_stream
+        self.vlm_stage, self.wrist_stage = roles.vlm_stage, roles.wrist_stage
+        self.fusion_stage, self.head_stage = roles.fusion_stage, roles.head_stage
+        fast = self.stages[-1]
         self.vector_streams = tuple(s for s in fast.streams
                                     if self.streams[s].kind != StreamKind.RGB)
         if not self.vector_streams:
-            raise ValueError(f"fast stage {fast.name!r} reads no vector streams")
+            raise ValueError(f"last stage {fast.name!r} reads no vector streams")
         if action_stream is None:
             acts = [s.name for s in self.streams.values() if s.kind == StreamKind.ACTION]
             if len(acts) != 1:
@@ -167,22 +227,35 @@ class MResTPolicy(nn.Module):
                                        saturation=self.aug_cfg.saturation, hue=self.aug_cfg.hue,
                                        grayscale_p=self.aug_cfg.grayscale_p)
 
-        self.slow_adapter = SlowAdapter(len(backbone.layers), backbone.width, backbone.text_dim,
-                                        backbone.num_tokens, w)
+        self.notes: list[str] = []
+        """What this chain turned off (e.g. keypoint tokens without a third-person camera)."""
+        # without the third-person camera the backbone still embeds the instruction (FiLM)
+        self.slow_adapter = (SlowAdapter(len(backbone.layers), backbone.width,
+                                         backbone.text_dim, backbone.num_tokens, w)
+                             if self.tp_stream else None)
         if cfg.goal_token and not cfg.target_token:
             raise ValueError("policy.goal_token needs policy.target_token (the goal is query 1)")
         self.n_keypoints = (1 + int(cfg.goal_token)) if cfg.target_token else 0
+        if self.n_keypoints and self.tp_stream is None:
+            self.notes.append("policy.target_token/goal_token off: the chain reads no "
+                              "third-person camera")
+            self.n_keypoints = 0
         self.grounding_prior = bool(cfg.grounding_prior)
         self.target = (TargetToken(backbone.num_tokens, w, self.n_keypoints)
                        if self.n_keypoints else None)
         self.keypoint_head = KeypointHead(w, self.n_keypoints) if self.n_keypoints else None
         # the wrist view's estimate of where the named object is relative to the hand
-        self.wrist_offset = nn.Linear(w, 2) if cfg.wrist_keypoint else None
-        n_slow = backbone.num_tokens + self.n_keypoints
+        self.wrist_offset = (nn.Linear(w, 2) if cfg.wrist_keypoint and self.wrist_stream
+                             else None)
+        if cfg.wrist_keypoint and self.wrist_stream is None:
+            self.notes.append("policy.wrist_keypoint off: the chain reads no wrist camera")
+        n_slow = backbone.num_tokens + self.n_keypoints if self.tp_stream else 1
         self.slow_missing = nn.Parameter(torch.randn(1, n_slow, w) * 0.02)
-        self.wrist = WristEncoder(backbone.text_dim, w, cfg.wrist_image_size, cfg.wrist_widths,
-                                  cfg.wrist_blocks, cfg.wrist_stem_pool)
-        self.wrist_missing = nn.Parameter(torch.randn(1, self.wrist.num_tokens, w) * 0.02)
+        self.wrist = (WristEncoder(backbone.text_dim, w, cfg.wrist_image_size, cfg.wrist_widths,
+                                   cfg.wrist_blocks, cfg.wrist_stem_pool)
+                      if self.wrist_stream else None)
+        n_wrist = self.wrist.num_tokens if self.wrist is not None else 1
+        self.wrist_missing = nn.Parameter(torch.randn(1, n_wrist, w) * 0.02)
         self.fusion = CameraFusion(w, cfg.fusion_layers, cfg.heads, cfg.ff_dim, cfg.dropout)
         self.mid_tokens = 2 + self.n_keypoints
         self.mid_missing = nn.Parameter(torch.randn(1, self.mid_tokens, w) * 0.02)
@@ -197,7 +270,7 @@ class MResTPolicy(nn.Module):
         # with keypoints the head also reads their world (x, y) as numbers: moving toward a
         # point is then nearly linear in (keypoint, proprio) instead of buried in a token
         self.head = ActionHead((self.mid_tokens + 1) * w + 2 * self.n_keypoints
-                               + (2 if cfg.wrist_keypoint else 0),
+                               + (2 if self.wrist_offset is not None else 0),
                                self.horizon * self.action_dim, cfg.head_hidden, cfg.head_layers)
         self.normalizer = Normalizer({**dims, action_stream: self.action_dim})
         self._text_cache: dict[str, torch.Tensor] = {}
@@ -236,12 +309,6 @@ class MResTPolicy(nn.Module):
         """Fit the normaliser on ``stream -> (N, d)`` samples of the full streams."""
         self.normalizer.fit({s: (self._read_dims(s, x) if s in self.vector_dims else x)
                              for s, x in samples.items()}, action=action)
-
-    def _single_rgb(self, stage: StageSpec) -> str:
-        rgb = [s for s in stage.streams if self.streams[s].kind == StreamKind.RGB]
-        if len(rgb) != 1:
-            raise ValueError(f"stage {stage.name!r} must read exactly one RGB stream, got {rgb}")
-        return rgb[0]
 
     @property
     def chunk_blend(self) -> ChunkBlend | None:
@@ -312,6 +379,7 @@ class MResTPolicy(nn.Module):
     def slow_forward(self, inputs: StageInputs, features: torch.Tensor | None = None
                      ) -> torch.Tensor:
         """-> (B, N, W) tokens. ``features`` (B, L, N, D) skips the backbone (feature cache)."""
+        assert self.slow_adapter is not None and self.tp_stream is not None
         text = self.text_embedding(inputs.instruction)
         if features is None:
             images = _last(inputs.streams[self.tp_stream])
@@ -347,12 +415,16 @@ class MResTPolicy(nn.Module):
                     slow_missing: torch.Tensor | None) -> torch.Tensor:
         """-> (B, 2, W): CLS of the third-person and of the wrist transformer (+ the K
         keypoint tokens, (B, 2 + K, W), with ``target_token``)."""
-        text = self.text_embedding(inputs.instruction)
-        images = _last(inputs.streams[self.wrist_stream])
-        bsz = images.shape[0]
-        wrist = self.wrist(self.wrist_input(images), text)          # (B, Nw, W)
-        wmiss = inputs.stream_missing.get(self.wrist_stream)
-        wrist = self._fill(wrist, None if wmiss is None else _last(wmiss), self.wrist_missing)
+        bsz = len(inputs.instruction)
+        if self.wrist is not None and self.wrist_stream is not None:
+            text = self.text_embedding(inputs.instruction)
+            images = _last(inputs.streams[self.wrist_stream])
+            wrist = self.wrist(self.wrist_input(images), text)      # (B, Nw, W)
+            wmiss = inputs.stream_missing.get(self.wrist_stream)
+            wrist = self._fill(wrist, None if wmiss is None else _last(wmiss),
+                               self.wrist_missing)
+        else:  # a chain without the wrist camera (ablation): a learned constant
+            wrist = self.wrist_missing.expand(bsz, -1, -1)
         if slow_tokens is None:
             slow_tokens = self.slow_missing.expand(bsz, -1, -1)
         else:
@@ -426,44 +498,85 @@ class MResTPolicy(nn.Module):
 
     # ------------------------------------------------------------------ StagedPolicy
     def stage_forward(self, stage: str, inputs: StageInputs) -> Any:
-        """slow -> (B, N, W) tokens; mid -> (B, 2, W) CLS pair; fast -> (B, A) env action
-        (or (B, H, A), the next H actions, with ``action_chunk`` H > 1)."""
-        if stage == self.slow_name:
-            return self.slow_forward(inputs)
-        if stage == self.mid_name:
-            return self.mid_forward(inputs, inputs.upstream.get(self.slow_name),
-                                    inputs.upstream_missing.get(self.slow_name))
-        if stage == self.fast_name:
-            raw = self.fast_raw(inputs, inputs.upstream.get(self.mid_name),
-                                inputs.upstream_missing.get(self.mid_name))
-            return self.to_action(raw, inputs)
-        raise KeyError(f"unknown stage {stage!r}; stages: {[s.name for s in self.stages]}")
+        """The VLM stage -> (B, N, W) tokens; the fusion stage (the wrist camera's, else the
+        VLM's) -> (B, 2 + K, W); the last stage -> (B, A) env action (or (B, H, A), the next
+        H actions, with ``action_chunk`` H > 1). A stage holding several roles runs them in
+        that order."""
+        up = self._upstream.get(stage)
+        if stage not in self._upstream:
+            raise KeyError(f"unknown stage {stage!r}; stages: {[s.name for s in self.stages]}")
+        parts = self._run_stage(stage, inputs,
+                                None if up is None else inputs.upstream.get(up),
+                                None if up is None else inputs.upstream_missing.get(up))
+        if stage == self.head_stage:
+            return self.to_action(parts["raw"], inputs)
+        return parts["output"]
 
-    def monolithic_action(self, slow: StageInputs, mid: StageInputs, fast: StageInputs
-                          ) -> torch.Tensor:
-        """The whole chain in one call (no caching): one row per control tick -> (B, A)."""
-        slow_tokens = self.slow_forward(slow)
-        mid_out = self.mid_forward(mid, slow_tokens, mid.upstream_missing.get(self.slow_name))
-        raw = self.fast_raw(fast, mid_out, fast.upstream_missing.get(self.mid_name))
-        return self.to_action(raw, fast)
+    @property
+    def _upstream(self) -> dict[str, str | None]:
+        return {s.name: (s.upstream[0] if s.upstream else None) for s in self.stages}
+
+    def _run_stage(self, stage: str, inputs: StageInputs, up: torch.Tensor | None,
+                   up_missing: torch.Tensor | None, features: torch.Tensor | None = None
+                   ) -> dict[str, torch.Tensor]:
+        """The roles ``stage`` holds, in chain order -> {"tokens", "fused", "raw"} (those it
+        computed) and "output" (what goes downstream)."""
+        out: dict[str, torch.Tensor] = {}
+        x, miss = up, up_missing
+        if stage == self.vlm_stage:
+            x, miss = self.slow_forward(inputs, features), None             # (B, N + K, W)
+            out["tokens"] = x
+        if stage == self.fusion_stage:
+            x, miss = self.mid_forward(inputs, x, miss), None               # (B, 2 + K, W)
+            out["fused"] = x
+        if stage == self.head_stage:
+            x = self.fast_raw(inputs, x, miss)                              # (B, H * A)
+            out["raw"] = x
+        assert x is not None, f"stage {stage!r} computed nothing"
+        out["output"] = x
+        return out
+
+    def monolithic_action(self, inputs: dict[str, StageInputs]) -> torch.Tensor:
+        """The whole chain in one call (no caching): stage -> inputs with one row per control
+        tick each -> (B, A)."""
+        parts: dict[str, dict[str, torch.Tensor]] = {}
+        for st in self.stages:
+            up = self._upstream[st.name]
+            inp = inputs[st.name]
+            parts[st.name] = self._run_stage(
+                st.name, inp, None if up is None else parts[up]["output"],
+                None if up is None else inp.upstream_missing.get(up))
+        return self.to_action(parts[self.head_stage]["raw"], inputs[self.head_stage])
 
     # ------------------------------------------------------------------ training
+    def batch_parts(self, batch: TrainBatch) -> dict[str, dict[str, torch.Tensor]]:
+        """Every stage's parts (:meth:`_run_stage`) over a rate-aware batch, each stage once
+        per distinct tick; the last stage's ``"raw"`` is (Bf, H * A)."""
+        dev = self.device
+        parts: dict[str, dict[str, torch.Tensor]] = {}
+        for st in self.stages:
+            up = self._upstream[st.name]
+            inp = batch.inputs[st.name]
+            up_out = None if up is None else \
+                parts[up]["output"][batch.rows[st.name].to(dev)]       # (B_stage, ...)
+            parts[st.name] = self._run_stage(
+                st.name, inp, up_out, None if up is None else inp.upstream_missing.get(up),
+                batch.vlm_features if st.name == self.vlm_stage else None)
+        return parts
+
     def forward(self, batch: TrainBatch) -> tuple[torch.Tensor, dict[str, float]]:
         """Behaviour-cloning loss over a rate-aware batch -> (loss, info)."""
         dev = self.device
-        slow_tokens = self.slow_forward(batch.slow, batch.slow_features)       # (Bs, N, W)
-        mid_slow = slow_tokens[batch.mid_to_slow.to(dev)]                      # (Bm, N, W)
-        mid_out = self.mid_forward(batch.mid, mid_slow,
-                                   batch.mid.upstream_missing.get(self.slow_name))
-        fast_mid = mid_out[batch.fast_to_mid.to(dev)]                          # (Bf, 2, W)
-        raw = self.fast_raw(batch.fast, fast_mid,
-                            batch.fast.upstream_missing.get(self.mid_name))    # (Bf, A)
+        parts = self.batch_parts(batch)
+        raw = parts[self.head_stage]["raw"]                                   # (Bf, H * A)
         loss, info = self.bc_loss(raw, batch.action.to(dev),
                                   None if batch.action_valid is None
                                   else batch.action_valid.to(dev))
         if (self.keypoint_loss_weight > 0 and self.keypoint_head is not None
                 and batch.keypoints is not None and batch.keypoint_valid is not None):
-            kp = self.keypoint_head.loss(slow_tokens[:, -self.n_keypoints:],
+            assert self.vlm_stage is not None
+            tokens = parts[self.vlm_stage]["tokens"]                          # (Bv, N + K, W)
+            kp = self.keypoint_head.loss(tokens[:, -self.n_keypoints:],
                                          batch.keypoints.to(dev)[:, :self.n_keypoints],
                                          self._keypoint_mask(batch))
             loss = loss + self.keypoint_loss_weight * kp
@@ -477,7 +590,8 @@ class MResTPolicy(nn.Module):
             info["loss_keypoint_scenes"] = float(kp.detach())
         if (self.keypoint_loss_weight > 0 and self.wrist_offset is not None
                 and batch.wrist_offset is not None and batch.wrist_offset_valid is not None):
-            wo = self._wrist_offset_loss(mid_out, batch)
+            assert self.wrist_stage is not None
+            wo = self._wrist_offset_loss(parts[self.wrist_stage]["fused"], batch)
             loss = loss + self.keypoint_loss_weight * wo
             info["loss_wrist_offset"] = float(wo.detach())
         info["loss"] = float(loss.detach())
@@ -488,7 +602,8 @@ class MResTPolicy(nn.Module):
         assert self.wrist_offset is not None and batch.wrist_offset is not None
         assert batch.wrist_offset_valid is not None
         valid = batch.wrist_offset_valid.to(self.device)
-        missing = batch.mid.stream_missing.get(self.wrist_stream)
+        assert self.wrist_stage is not None and self.wrist_stream is not None
+        missing = batch.inputs[self.wrist_stage].stream_missing.get(self.wrist_stream)
         if missing is not None:
             valid = valid & ~_last(missing).to(self.device)
         pred = self.wrist_offset(mid_out[:, 1])                                 # (Bm, 2)
@@ -499,7 +614,8 @@ class MResTPolicy(nn.Module):
         """(Bs, K) labels to use: valid and the slow row had its image."""
         assert batch.keypoint_valid is not None
         valid = batch.keypoint_valid[:, :self.n_keypoints].to(self.device)
-        missing = batch.slow.stream_missing.get(self.tp_stream)
+        assert self.vlm_stage is not None and self.tp_stream is not None
+        missing = batch.inputs[self.vlm_stage].stream_missing.get(self.tp_stream)
         if missing is not None:
             valid = valid & ~_last(missing).to(self.device).view(-1, 1)
         return valid
@@ -556,9 +672,17 @@ class MResTPolicy(nn.Module):
 
     def stage_parameters(self) -> dict[str, dict[str, int]]:
         """stage -> {"total", "trainable"} parameter counts (the VLM counts in the slow stage)."""
-        parts = {self.slow_name: ("backbone.", "slow_adapter.", "slow_missing", "target."),
-                 self.mid_name: ("wrist.", "wrist_missing", "fusion.", "mid_missing"),
-                 self.fast_name: ("vector_embed.", "vector_missing.", "head.")}
+        roles = ((self.vlm_stage, ("backbone.", "slow_adapter.", "slow_missing", "target.",
+                                   "keypoint_head.")),
+                 (self.wrist_stage or self.fusion_stage, ("wrist.", "wrist_missing")),
+                 (self.fusion_stage, ("fusion.", "mid_missing", "wrist_offset.")),
+                 (self.head_stage, ("vector_embed.", "vector_missing.", "head.", "fast_text.")))
+        parts: dict[str, tuple[str, ...]] = {s.name: () for s in self.stages}
+        for stage, prefixes in roles:
+            if stage is not None:
+                parts[stage] += prefixes
+        if self.vlm_stage is None:  # the backbone still embeds the instruction
+            parts[self.head_stage] += ("backbone.",)
         trainable = {id(p) for p in self.trainable_parameters()}
         out = {}
         for stage, prefixes in parts.items():

@@ -26,7 +26,7 @@ import contextlib
 import sys
 import threading
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -41,6 +41,7 @@ from mrest.runtime.scheduling import frozen_heap, lower_thread_priority, realtim
 from mrest.runtime.stepper import NonFiniteOutput, PolicyStepper, action_to_numpy
 from mrest.runtime.watchdog import Trip, Watchdog, WatchdogConfig
 from mrest.schedule import num_ticks, tick_time_ns
+from mrest.stage_chain import override_chain, rate_changes
 from mrest.streams import StageSpec, StreamKind
 
 
@@ -127,11 +128,9 @@ class Executor:
     def __init__(self, policy: StagedPolicy, robot: Robot,
                  config: ExecutorConfig | None = None, instruction: str = ""):
         self.config = config or ExecutorConfig()
-        stages = tuple(replace(s, rate_hz=self.config.rates_hz.get(s.name, s.rate_hz))
-                       for s in policy.stages)
-        unknown = set(self.config.rates_hz) - {s.name for s in stages}
-        if unknown:
-            raise ValueError(f"rate given for unknown stages {sorted(unknown)}")
+        stages = override_chain(policy.stages, self.config.rates_hz)
+        self.rate_warnings = rate_changes(policy.stages, stages)
+        """One line per stage deployed at another rate than it was trained at."""
         self.robot = robot
         self.clock = WallClock()
         self.policy = with_precision(policy, self.config.precision, robot.stream_specs,

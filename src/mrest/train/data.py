@@ -16,7 +16,8 @@ import torch
 
 from mrest.data.sampler import MultiRateSampler, rate_grouped_batches
 from mrest.data.store import Dataset
-from mrest.models.policy import TrainBatch
+from mrest.models.factory import vlm_camera
+from mrest.models.policy import StageRoles, TrainBatch, stage_roles
 from mrest.policy_api import StageInputs
 from mrest.streams import StageSpec, StreamKind, TargetLead
 from mrest.train.keypoint_labels import EpisodeKeypoints, episode_keypoints
@@ -36,15 +37,18 @@ class TrainData:
     def __init__(self, ds: Dataset, stages: Sequence[StageSpec],
                  split: str | Sequence[str] | None = "train",
                  episodes: Sequence[int] | None = None, action_chunk: int = 1,
-                 target_lead: TargetLead | None = None):
+                 target_lead: TargetLead | None = None, roles: StageRoles | None = None):
         """``action_chunk`` H > 1 labels each control tick with its next H actions.
         ``target_lead`` relabels the target-moving action dims as target-relative-to-hand
-        (:func:`target_relative_actions`)."""
+        (:func:`target_relative_actions`). ``roles``: which stage reads which camera (default:
+        from the stages and the dataset's suite record, as the policy assigns them)."""
         if action_chunk < 1:
             raise ValueError(f"action_chunk must be >= 1, got {action_chunk}")
         self.action_chunk = int(action_chunk)
         self.ds = ds
         self.stages = tuple(stages)
+        self.roles = roles or stage_roles(self.stages, ds.streams,
+                                          vlm_camera(ds.suite, ds.streams))
         self.sampler = MultiRateSampler(ds, self.stages, split=split, load=False)
         self.action_stream = self.sampler.action_stream
         if self.action_stream is None:
@@ -141,57 +145,61 @@ class TrainData:
             for s in self.vector_streams}
 
     def third_person_frames(self, stream: str) -> dict[int, np.ndarray]:
-        """episode -> sorted distinct frame indices of ``stream`` the slow stage ever reads."""
-        slow = self.stages[0].name
-        out = {}
+        """episode -> sorted distinct frame indices of ``stream`` the VLM stage ever reads."""
+        slow = self.roles.vlm_stage
+        out: dict[int, np.ndarray] = {}
+        if slow is None:
+            return out
         for e in self.episodes:
             idx = self.sampler.resolved(e)[slow].stream_idx[stream]
             out[e] = np.unique(idx[idx >= 0])
         return out
 
     # ---------------------------------------------------------------- batches
-    def make_batch(self, indices: Sequence[int], tp_stream: str,
-                   cache: FeatureCache | None = None,
+    def make_batch(self, indices: Sequence[int], cache: FeatureCache | None = None,
                    offset_choice: torch.Tensor | None = None, dedupe: bool = True
                    ) -> TrainBatch:
         """Rate-aware batch for the given items.
 
-        ``dedupe=False`` gives every control tick its own slow and mid rows (the naive loop
+        ``dedupe=False`` gives every control tick its own row in every stage (the naive loop
         that recomputes the whole chain per sample, for benchmarks).
 
         With ``cache``, third-person images are not read: features of a random fixed crop
         offset (``offset_choice`` per slow row, else drawn from torch's RNG) are looked up.
         """
         items = self.sampler.__getitems__(list(indices))
-        slow, mid, fast = (s.name for s in self.stages)
-        if dedupe:
-            mid_rows, mid_of = _dedupe(items, mid)
-            slow_rows, slow_of = _dedupe([items[i] for i in mid_rows], slow)
-        else:
-            mid_rows = mid_of = slow_rows = slow_of = list(range(len(items)))
-
-        fast_in = self._stage_inputs(items, fast)
-        mid_in = self._stage_inputs([items[i] for i in mid_rows], mid)
-        slow_items = [items[mid_rows[j]] for j in slow_rows]
+        names = [s.name for s in self.stages]
+        # the last stage has a row per item; each upstream stage one per distinct tick of it
+        stage_items: dict[str, list[dict[str, Any]]] = {names[-1]: items}
+        rows: dict[str, torch.Tensor] = {}
+        for cur, up in zip(names[:0:-1], names[-2::-1], strict=True):
+            its = stage_items[cur]
+            first, of = _dedupe(its, up) if dedupe else (list(range(len(its))),
+                                                         list(range(len(its))))
+            stage_items[up] = [its[j] for j in first]
+            rows[cur] = torch.as_tensor(of, dtype=torch.long)
+        vs, tp = self.roles.vlm_stage, self.roles.vlm_stream
+        inputs: dict[str, StageInputs] = {}
         features = None
-        if cache is None:
-            slow_in = self._stage_inputs(slow_items, slow)
-        else:
-            slow_in = self._stage_inputs(slow_items, slow, skip=(tp_stream,))
-            frames = [(it["episode"], int(it["stages"][slow]["stream_idx"][tp_stream][-1]))
-                      for it in slow_items]
+        for n in names:
+            if n != vs or cache is None or tp is None:
+                inputs[n] = self._stage_inputs(stage_items[n], n)
+                continue
+            inputs[n] = self._stage_inputs(stage_items[n], n, skip=(tp,))
+            frames = [(it["episode"], int(it["stages"][n]["stream_idx"][tp][-1]))
+                      for it in stage_items[n]]
             if offset_choice is None:
                 offset_choice = torch.randint(0, cache.num_offsets, (len(frames),))
             features = cache.lookup(frames, offset_choice)
-            slow_in.stream_missing[tp_stream] = torch.tensor([[f < 0] for _, f in frames])
-        kp_xy, kp_valid = self._keypoint_labels(slow_items, tp_stream)
-        off, off_valid = self._wrist_offset_labels([items[i] for i in mid_rows])
+            inputs[n].stream_missing[tp] = torch.tensor([[f < 0] for _, f in frames])
+        kp_xy = kp_valid = off = off_valid = None
+        if vs is not None and tp is not None:
+            kp_xy, kp_valid = self._keypoint_labels(stage_items[vs], tp)
+        if self.roles.wrist_stage is not None:
+            off, off_valid = self._wrist_offset_labels(stage_items[self.roles.wrist_stage])
         action, action_valid = self._action_labels(items)
-        return TrainBatch(slow=slow_in, mid=mid_in, fast=fast_in,
-                          mid_to_slow=torch.as_tensor(slow_of, dtype=torch.long),
-                          fast_to_mid=torch.as_tensor(mid_of, dtype=torch.long),
-                          action=action, action_valid=action_valid, slow_features=features,
-                          keypoints=kp_xy, keypoint_valid=kp_valid,
+        return TrainBatch(inputs=inputs, rows=rows, action=action, action_valid=action_valid,
+                          vlm_features=features, keypoints=kp_xy, keypoint_valid=kp_valid,
                           wrist_offset=off, wrist_offset_valid=off_valid)
 
     def _action_labels(self, items: list[dict[str, Any]]
@@ -224,7 +232,7 @@ class TrainData:
                          ) -> tuple[torch.Tensor, torch.Tensor]:
         """(Bs, K, 2) world labels and (Bs, K) validity of the slow rows' images."""
         xy, valid = [], []
-        slow = self.stages[0].name
+        slow = self.roles.vlm_stage
         for it in slow_items:
             kp = self.keypoints[it["episode"]]
             f = int(it["stages"][slow]["stream_idx"][tp_stream][-1])
@@ -244,17 +252,16 @@ class TrainData:
         out = np.zeros((len(mid_items), 2), np.float32)
         valid = np.zeros(len(mid_items), bool)
         tcp = self.ds.suite.get("tcp_xy")
-        mid = self.stages[1].name
-        rgb = [s for s in self.stages[1].streams if self.ds.streams[s].kind == StreamKind.RGB]
-        if not tcp or len(rgb) != 1:
+        mid, rgb = self.roles.wrist_stage, self.roles.wrist_stream
+        if not tcp or mid is None or rgb is None:
             return torch.from_numpy(out), torch.from_numpy(valid)
         stream, dims = tcp["stream"], list(tcp["index"])
         for r, it in enumerate(mid_items):
             e = it["episode"]
-            f = int(it["stages"][mid]["stream_idx"][rgb[0]][-1])
+            f = int(it["stages"][mid]["stream_idx"][rgb][-1])
             if f < 0:
                 continue
-            t = self._frame_times(e, rgb[0])[f]
+            t = self._frame_times(e, rgb)[f]
             j = int(np.searchsorted(self._frame_times(e, stream), t, side="right")) - 1
             kp = self.keypoints[e]
             if j < 0 or not kp.at(np.array([t]))[0, 0]:

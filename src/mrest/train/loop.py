@@ -22,9 +22,10 @@ from mrest.checkpoints.store import find_checkpoint, load_resume_state, save_che
 from mrest.configs import Config
 from mrest.data.store import Dataset
 from mrest.errors import ConfigError
-from mrest.models.factory import build_policy, build_vlm, suite_stages
+from mrest.models.factory import build_policy, build_vlm, policy_stages
 from mrest.models.policy import MResTPolicy, TrainBatch
 from mrest.outputs import mark_if_new
+from mrest.stage_chain import chain_text
 from mrest.train.data import TrainData
 from mrest.train.feature_cache import FeatureCache
 from mrest.train.keypoint_scenes import KeypointScenes, build_keypoint_scenes
@@ -54,14 +55,17 @@ def setup(cfg: Config, data: str | Path, quiet: bool = True
     """Dataset, fresh policy (normaliser fitted), VLM build record and training data."""
     torch.manual_seed(cfg.train.seed)
     ds = Dataset.open(data, validate=False)
-    stages = suite_stages(ds.suite, ds.streams)
+    stages = policy_stages(cfg, ds.suite, ds.streams)
+    _log(f"stage chain: {chain_text(stages)}", quiet)
     backbone, vlm_build = build_vlm(cfg.vlm)
     n_vlm = sum(p.numel() for p in backbone.parameters())
     mode = "finetuned" if cfg.vlm.finetune else "frozen"
     _log(f"VLM backend {vlm_build['backend']!r} ({n_vlm:,} params, {mode})", quiet)
     policy = build_policy(cfg, ds.streams, stages, backbone=backbone, suite=ds.suite)
+    for note in policy.notes:
+        _log(note, quiet)
     tdata = TrainData(ds, policy.stages, split="train", action_chunk=policy.horizon,
-                      target_lead=policy.target_lead)
+                      target_lead=policy.target_lead, roles=policy.roles)
     fit_to_data(cfg, policy, tdata)
     return ds, policy, vlm_build, tdata
 
@@ -98,7 +102,7 @@ def keypoint_scenes(cfg: Config, policy: MResTPolicy, ds: Dataset, tdata: TrainD
 
 def open_cache(cfg: Config, out: Path, ds: Dataset, policy: MResTPolicy, tdata: TrainData,
                quiet: bool = True) -> FeatureCache | None:
-    if not cfg.train.feature_cache or cfg.vlm.finetune:
+    if not cfg.train.feature_cache or cfg.vlm.finetune or policy.tp_stream is None:
         return None
     cache_dir = Path(cfg.train.cache_dir) if cfg.train.cache_dir else out / "feature_cache"
     frames = tdata.third_person_frames(policy.tp_stream)
@@ -113,7 +117,7 @@ def open_cache(cfg: Config, out: Path, ds: Dataset, policy: MResTPolicy, tdata: 
 def preload_images(cfg: Config, policy: MResTPolicy, tdata: TrainData,
                    cache: FeatureCache | None, quiet: bool = True) -> list[str]:
     """Hold the image streams batches will read in RAM when they fit the configured cap."""
-    streams = [policy.wrist_stream] + ([policy.tp_stream] if cache is None else [])
+    streams = [s for s in (policy.wrist_stream, policy.tp_stream if cache is None else None) if s]
     cap = cfg.train.preload_images_mib * 2**20
     if cap <= 0:
         return []
@@ -206,7 +210,7 @@ def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = True,
                                           steps_per_epoch)
             ep_losses, t0, n_samples = [], time.perf_counter(), 0
             for idx in batches:
-                batch = tdata.make_batch(idx, policy.tp_stream, cache)
+                batch = tdata.make_batch(idx, cache)
                 if scenes is not None:
                     batch.scenes = scenes.batch(t.keypoint_scene_batch, scene_rng)
                 info, gnorm = train_step(policy, opt, batch, params, t.grad_clip)

@@ -191,6 +191,8 @@ def run(args: argparse.Namespace) -> int:
     from mrest.outputs import claim_output_dir
 
     out = claim_output_dir(args.out, "run")
+    for warning in ex.rate_warnings:
+        print(f"mrest run: warning: {warning}", file=sys.stderr)
     print(f"mrest run: {args.robot} robot, {args.duration:g} s, instruction {instruction!r}; "
           f"stages " + ", ".join(f"{s.name} {s.rate_hz:g} Hz" for s in ex.stages)
           + f"; {ex.policy.config.precision}"
@@ -216,6 +218,9 @@ def run(args: argparse.Namespace) -> int:
     summary["instruction"] = instruction
     summary["robot"] = args.robot
     summary["checkpoint"] = str(args.checkpoint)
+    summary["stage_chain"] = {"trained": [s.to_dict() for s in policy.stages],
+                              "deployed": [s.to_dict() for s in ex.stages],
+                              "rate_overrides_hz": rates, "warnings": ex.rate_warnings}
     (out / "metrics.json").write_text(json.dumps(summary))
     plot_run_timeline(summary, out / "timeline.png")
     print(ex.status_line(result.duration_s), file=sys.stderr)
