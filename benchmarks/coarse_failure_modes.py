@@ -39,7 +39,7 @@ from mrest.checkpoints.identity import document_task_config, read_checkpoint
 from mrest.checkpoints.store import load_policy
 from mrest.eval.rollout import run_episode as rollout_episode
 from mrest.eval.seeds import episode_seed
-from mrest.eval.suite_io import make_env, recorded_appearance
+from mrest.eval.suite_io import make_env, recorded_env
 
 XY_TOLERANCE_M = 0.01
 Z_TOLERANCE_M = 0.015
@@ -127,7 +127,7 @@ def main() -> None:
     torch.set_num_threads(1)
     policy = load_policy(args.checkpoint)
     task_config = document_task_config(read_checkpoint(Path(args.checkpoint))[1])
-    env_kwargs = recorded_appearance("coarse", task_config)
+    env_kwargs = recorded_env("coarse", task_config)
     tap = KeypointTap(policy)
     rows = []
     for task in args.tasks.split(","):

@@ -66,7 +66,8 @@ def test_chain_trains_evaluates_and_runs(name, tmp_path, coarse_data):
     rt = tmp_path / "rt"
     # a box shared with other jobs misses deadlines: this checks the chain, not the timing
     assert main(["run", "--checkpoint", str(run), "--robot", "sim", "--duration", "2",
-                 "--max-misses", "100000", "--out", str(rt)]) == 0
+                 "--max-misses", "100000", "--stale-periods", "1000",
+                 "--stale-consumer-periods", "1000", "--out", str(rt)]) == 0
     metrics = json.loads((rt / "metrics.json").read_text())
     assert set(metrics["stages"]) == {w[0] for w in want}
     assert metrics["stage_chain"]["warnings"] == []
@@ -83,7 +84,8 @@ def test_deploying_at_another_rate_warns_and_is_recorded(tmp_path, coarse_data, 
                  "--quiet", *sets]) == 0
     rt = tmp_path / "rt"
     assert main(["run", "--checkpoint", str(run), "--robot", "sim", "--duration", "1",
-                 "--rate", "mid=10", "--max-misses", "100000", "--out", str(rt)]) == 0
+                 "--rate", "mid=10", "--max-misses", "100000", "--stale-periods", "1000",
+                 "--stale-consumer-periods", "1000", "--out", str(rt)]) == 0
     assert "stage 'mid' runs at 10 Hz but was trained at 20 Hz" in capsys.readouterr().err
     chain = json.loads((rt / "metrics.json").read_text())["stage_chain"]
     assert chain["rate_overrides_hz"] == {"mid": 10.0}

@@ -278,6 +278,17 @@ PRESETS = ("paper", "cpu")
 
 # --- overrides ----------------------------------------------------------------------------
 
+def dataclass_from_dict(cls: type, d: dict[str, Any]) -> Any:
+    """An instance of dataclass ``cls`` from its ``asdict`` form (e.g. JSON): nested
+    dataclasses rebuilt, lists turned back into tuples where the field is a tuple, unknown keys
+    ignored and missing ones left at their defaults."""
+    return _from_dict(cls, d)
+
+
+def _deep_tuple(v: Any) -> Any:
+    return tuple(_deep_tuple(x) for x in v) if isinstance(v, list | tuple) else v
+
+
 def _from_dict(cls: type, d: dict[str, Any]) -> Any:
     hints = typing.get_type_hints(cls)
     kwargs = {}
@@ -290,7 +301,7 @@ def _from_dict(cls: type, d: dict[str, Any]) -> Any:
         elif typing.get_origin(tp) is tuple or (
                 _optional_inner(tp) is not None and typing.get_origin(_optional_inner(tp))
                 is tuple):
-            kwargs[f.name] = None if v is None else tuple(v)
+            kwargs[f.name] = None if v is None else _deep_tuple(v)
         else:
             kwargs[f.name] = v
     return cls(**kwargs)

@@ -22,10 +22,11 @@ from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from typing import Any
 
+from mrest.errors import ConfigError
 from mrest.streams import StageSpec, StreamKind, StreamSpec, validate_stages
 
 
-class StageChainError(ValueError):
+class StageChainError(ConfigError):
     """A stage chain edit that does not fit the suite's chain (names the edit)."""
 
 

@@ -69,12 +69,22 @@ def test_parallel_workers_match_one_worker(tmp_path):
 
 def test_evaluation_draws_the_scene_as_the_training_data_recorded():
     from mrest.checkpoints.identity import document_task_config
-    from mrest.eval.suite_io import recorded_appearance
+    from mrest.eval.suite_io import make_env, recorded_env
 
     doc = {"suite": {"name": "coarse", "task_config": {
-        "robot_visual": "hull", "low_poly": False, "split": "train", "episode_s": 8.0}}}
-    # only what changes the pixels comes back; the task itself is evaluation's to choose
-    assert recorded_appearance("coarse", document_task_config(doc)) == {
-        "robot_visual": "hull", "low_poly": False}
-    assert recorded_appearance("coarse", document_task_config({})) == {}
+        "robot_visual": "hull", "low_poly": False, "split": "train", "episode_s": 8.0,
+        "third_person_size": [224, 224], "wrist_size": [128, 128], "tasks": ["push"]}}}
+    kwargs = recorded_env("coarse", document_task_config(doc))
+    # every recorded setting comes back (a paper-preset dataset's 224 px cameras too); the
+    # split and the task are evaluation's to choose
+    env = make_env("coarse", "pick_up", "heldout-visual", kwargs)
+    try:
+        cfg = env.cfg
+        assert (cfg.robot_visual, cfg.low_poly) == ("hull", False)
+        assert cfg.third_person_size == (224, 224) and cfg.wrist_size == (128, 128)
+        assert cfg.split == "heldout-visual" and cfg.tasks == ("pick_up",)
+        assert env.stream_specs["third_person_rgb"].shape == (224, 224, 3)
+    finally:
+        env.close()
+    assert recorded_env("coarse", document_task_config({})) == {}
     assert document_task_config({"suite": "coarse"}) == {}

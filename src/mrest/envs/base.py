@@ -116,9 +116,10 @@ class MultiRateEnv(gym.Env):
     suite_version: str = "0"
     default_env_id: str | None = None
     """Gymnasium id reported in the metadata when the env was built without ``gym.make``."""
-    appearance_keys: tuple[str, ...] = ()
-    """``task_config`` fields that change what the cameras see but not the task (e.g. how the
-    robot is drawn); evaluation rebuilds them from the config the training data recorded."""
+    config_type: type | None = None
+    """The dataclass of the env's ``config=`` argument, whose ``asdict`` form is the recorded
+    ``task_config`` (``mrest.envs.suites.make_env_from_record`` rebuilds it); None = the env
+    cannot be rebuilt from a record."""
 
     def __init__(self, sensor_specs: dict[str, StreamSpec], action_spec: StreamSpec,
                  action_space: gym.spaces.Box, control_hz: float, physics_hz: float,

@@ -204,14 +204,14 @@ _WORKER: dict[str, Any] = {}
 
 
 def _worker_init(suite: str, split: str, env_kwargs: dict[str, Any],
-                 one_thread: bool = False, action_noise: float = 0.0,
-                 bursts: BurstConfig | None = None) -> None:
+                 record: dict[str, Any] | None, one_thread: bool = False,
+                 action_noise: float = 0.0, bursts: BurstConfig | None = None) -> None:
     if one_thread:  # K workers on K cores: no extra BLAS / software-GL raster threads each
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         os.environ.setdefault("LP_NUM_THREADS", "0")  # llvmpipe: rasterise in this thread
-    from mrest.envs.suites import make_env, make_expert
+    from mrest.envs.suites import make_env_from_record, make_expert
 
-    env = make_env(suite, split=split, **env_kwargs)
+    env = make_env_from_record(suite, record, split=split, **env_kwargs)
     _WORKER.update(env=env, expert=make_expert(suite, env), action_noise=action_noise,
                    bursts=bursts)
 
@@ -222,14 +222,16 @@ def _worker_run(args: tuple[int, int]) -> EpisodeRecord:
                           _WORKER["action_noise"], _WORKER["bursts"])
 
 
-def _attempt_results(cfg: CollectConfig, first_attempt: int, max_attempts: int):
+def _attempt_results(cfg: CollectConfig, first_attempt: int, max_attempts: int,
+                     record: dict[str, Any] | None):
     """Yield EpisodeRecords in attempt order, running ``cfg.workers`` processes if > 1."""
     from mrest.envs.expert_eval import episode_seed
 
     attempts = ((i, episode_seed(cfg.seed, i))
                 for i in range(first_attempt, first_attempt + max_attempts))
     if cfg.workers <= 1:
-        _worker_init(cfg.suite, cfg.split, cfg.env_kwargs, False, cfg.action_noise, cfg.bursts)
+        _worker_init(cfg.suite, cfg.split, cfg.env_kwargs, record, False, cfg.action_noise,
+                     cfg.bursts)
         try:
             for a in attempts:
                 yield _worker_run(a)
@@ -238,7 +240,7 @@ def _attempt_results(cfg: CollectConfig, first_attempt: int, max_attempts: int):
         return
     ctx = mp.get_context("spawn")  # fresh GL contexts; no forked MuJoCo/OpenGL state
     with ctx.Pool(cfg.workers, _worker_init,
-                  (cfg.suite, cfg.split, cfg.env_kwargs, True, cfg.action_noise,
+                  (cfg.suite, cfg.split, cfg.env_kwargs, record, True, cfg.action_noise,
                    cfg.bursts)) as pool:
         pending: collections.deque = collections.deque()
         for a in attempts:
@@ -261,11 +263,15 @@ def _next_attempt(writer: Any, base_seed: int) -> int:
 
 
 def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
-    """Record ``cfg.episodes`` expert episodes into ``cfg.out``; returns a summary."""
-    from mrest.data.store import DatasetWriter
-    from mrest.envs.suites import make_env
+    """Record ``cfg.episodes`` expert episodes into ``cfg.out``; returns a summary.
 
-    probe = make_env(cfg.suite, split=cfg.split, **cfg.env_kwargs)
+    Appending to a dataset without naming a suite preset rebuilds the env from the dataset's
+    own suite record, so the new episodes are configured as the old ones were."""
+    from mrest.data.store import DatasetWriter
+    from mrest.envs.suites import make_env_from_record
+
+    record = None if "preset" in cfg.env_kwargs else _recorded_task_config(cfg)
+    probe = make_env_from_record(cfg.suite, record, split=cfg.split, **cfg.env_kwargs)
     streams = list(probe.stream_specs.values())
     suite_meta = {"name": cfg.suite, **probe.suite_metadata()}  # "name": what readers show
     probe.close()
@@ -274,7 +280,7 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
     with DatasetWriter.open_or_create(Path(cfg.out), streams, suite_meta) as writer:
         first = _next_attempt(writer, cfg.seed)
         bar = _progress(cfg.episodes, progress)
-        results = _attempt_results(cfg, first, max_attempts)
+        results = _attempt_results(cfg, first, max_attempts, record)
         try:
             for rec in results:
                 attempts += 1
@@ -291,6 +297,20 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
             bar.close()
     return {"out": str(cfg.out), "written": written, "attempts": attempts,
             "expert_success_rate": successes / max(attempts, 1), "first_attempt": first}
+
+
+def _recorded_task_config(cfg: CollectConfig) -> dict[str, Any] | None:
+    """The suite config an existing dataset at ``cfg.out`` recorded (None: new, or another
+    suite, which the writer then refuses with its own message)."""
+    from mrest.data.store import Dataset
+
+    try:
+        suite = Dataset.open(cfg.out, validate=False).suite
+    except Exception:  # noqa: BLE001 - no dataset there yet (or unreadable: the writer says)
+        return None
+    if suite.get("name") != cfg.suite:
+        return None
+    return dict(suite.get("task_config") or {}) or None
 
 
 def _write(writer: Any, rec: EpisodeRecord, base_seed: int) -> None:

@@ -29,7 +29,7 @@ from mrest.eval.stats import wilson_interval
 from mrest.eval.suite_io import (
     check_streams,
     make_env,
-    recorded_appearance,
+    recorded_env,
     suite_info,
     suite_tasks,
 )
@@ -145,7 +145,7 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
                           f"got {max_steps}")
     task_list = _select_tasks(suite_tasks(suite, split), tasks, suite)
     policy, ident = _prepare_policy(checkpoint, suite, workers)
-    env_kwargs = {**recorded_appearance(suite, _trained_task_config(checkpoint, policy)),
+    env_kwargs = {**recorded_env(suite, _trained_task_config(checkpoint, policy)),
                   **dict(env_kwargs or {})}
     _check_compatible(ident, suite, task_list[0], split, env_kwargs, latency)
     jobs = plan_episodes(task_list, episodes_per_task, seed, seed_set)

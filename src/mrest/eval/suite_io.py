@@ -73,14 +73,20 @@ def make_env(suite: str, task: str, split: str, env_kwargs: Mapping[str, Any] | 
         kwargs["task"] = task
     else:
         kwargs["tasks"] = (task,)
-    return _registry().make_env(suite, **kwargs)
+    record = kwargs.pop(RECORD_KEY, None)
+    return _registry().make_env_from_record(suite, record, **kwargs)
 
 
-def recorded_appearance(suite: str, task_config: Mapping[str, Any] | None) -> dict[str, Any]:
-    """Env kwargs that make evaluation draw the scene as the training data was drawn: the
-    suite's ``appearance_keys`` taken from the ``task_config`` a checkpoint recorded."""
+RECORD_KEY = "task_config"
+"""The ``env_kwargs`` entry that carries a recorded suite config (:func:`recorded_env`)."""
+
+
+def recorded_env(suite: str, task_config: Mapping[str, Any] | None) -> dict[str, Any]:
+    """Env kwargs that rebuild the suite exactly as the training data recorded it (camera
+    sizes, rates, appearance, limits: ``mrest.envs.suites.make_env_from_record``); the split
+    and task stay evaluation's to choose. {} when nothing was recorded."""
     suite_info(suite)  # an unknown suite is a SuiteError here
-    return _registry().appearance_kwargs(suite, dict(task_config or {}))
+    return {RECORD_KEY: dict(task_config)} if task_config else {}
 
 
 def check_streams(policy_streams: Mapping[str, StreamSpec], stages: tuple[StageSpec, ...],

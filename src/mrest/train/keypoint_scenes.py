@@ -70,12 +70,11 @@ def render_scenes(ds: Dataset, count: int, tp_stream: str, seed: int = 0
                   ) -> tuple[np.ndarray, list[str], np.ndarray, np.ndarray]:
     """``count`` fresh scenes of the dataset's suite, split and appearance ->
     (M, H, W, 3) uint8 first third-person frames, instructions, (M, K, 2) labels, (M, K)."""
-    from mrest.envs.suites import appearance_kwargs, make_env
+    from mrest.envs.suites import make_env_from_record
 
     suite = ds.suite["name"]
     splits = sorted({e.split for e in ds.episodes})
-    env = make_env(suite, split=splits[0], **appearance_kwargs(suite, ds.suite.get(
-        "task_config")))
+    env = make_env_from_record(suite, ds.suite.get("task_config"), split=splits[0])
     want = tuple(ds.streams[tp_stream].shape)
     images, texts, xy, valid = [], [], [], []
     try:

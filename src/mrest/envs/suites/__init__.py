@@ -82,11 +82,35 @@ def make_env(suite: str, **kwargs: Any):
     return _load(get_suite(suite).env_entry)(**kwargs)
 
 
-def appearance_kwargs(suite: str, task_config: dict[str, Any] | None) -> dict[str, Any]:
-    """Env kwargs that draw scenes as a recording with ``task_config`` was drawn (the suite
-    env's ``appearance_keys``)."""
-    keys = getattr(_load(get_suite(suite).env_entry), "appearance_keys", ())
-    return {k: task_config[k] for k in keys if task_config and k in task_config}
+def config_from_record(suite: str, task_config: dict[str, Any]) -> Any:
+    """The suite env's config object exactly as a dataset or checkpoint recorded it (its suite
+    record's ``task_config``), for the env class's ``config_type``."""
+    from mrest.configs import dataclass_from_dict
+
+    cls = _load(get_suite(suite).env_entry)
+    config_type = getattr(cls, "config_type", None)
+    if config_type is None:
+        raise TypeError(f"suite {suite!r}: its env declares no config_type to rebuild a "
+                        "recorded configuration from")
+    return dataclass_from_dict(config_type, dict(task_config))
+
+
+def make_env_from_record(suite: str, task_config: dict[str, Any] | None, **kwargs: Any):
+    """The one way to rebuild a suite's env as a recording configured it (collection appending
+    to a dataset, evaluation, the simulated robot): every recorded setting (camera sizes,
+    rates, appearance, limits) from ``task_config``, with ``kwargs`` (``split``, ``task``, ...)
+    on top. Without a record the suite's defaults are used."""
+    if task_config:
+        import dataclasses
+
+        config = config_from_record(suite, task_config)
+        fields = {f.name for f in dataclasses.fields(config)}
+        # config fields among the kwargs (e.g. blank_cameras) go onto the recorded config
+        config = dataclasses.replace(config, **{k: v for k, v in kwargs.items()
+                                                if k in fields and k not in ("split", "tasks")})
+        kwargs = {"config": config, **{k: v for k, v in kwargs.items()
+                                       if k not in fields or k in ("split", "tasks")}}
+    return make_env(suite, **kwargs)
 
 
 def make_expert(suite: str, env: Any):

@@ -83,7 +83,7 @@ class CoarseEnv(MultiRateEnv):
     suite_name = "coarse"
     suite_version = "0.2"  # 0.2: proprio carries the commanded-target lead
     default_env_id = "mrest/Coarse-v0"
-    appearance_keys = ("robot_visual", "low_poly")
+    config_type = CoarseConfig
 
     def __init__(self, preset: str = "cpu", split: str | None = None,
                  tasks: tuple[str, ...] | None = None, task: str | None = None,

@@ -126,6 +126,7 @@ class DynamicEnv(MultiRateEnv):
 
     suite_name = SUITE_NAME
     suite_version = "1"
+    config_type = DynamicEnvConfig
 
     def __init__(self, preset: str = "cpu", task: str = TASKS[0], split: str = "train",
                  render_mode: str | None = None, image_size: tuple[int, int] | None = None,

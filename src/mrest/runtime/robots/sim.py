@@ -70,8 +70,11 @@ class SimRobotConfig:
     """Episode seed (scene, objects, instruction)."""
     max_duration_s: float = 120.0
     """Longest run the simulated episode is prepared for (the env precomputes its time grid)."""
+    record: dict[str, Any] | None = None
+    """The suite record's ``task_config`` to rebuild MT-Coarse from (what the policy's
+    training data recorded; ``mrest.envs.suites.config_from_record``); None = the preset."""
     env_overrides: dict[str, Any] = field(default_factory=dict)
-    """Extra ``CoarseConfig`` fields (camera sizes, split, tasks, ...)."""
+    """Extra ``CoarseConfig`` fields on top (camera sizes, split, tasks, ...)."""
 
 
 class DelayStats:
@@ -98,11 +101,13 @@ class SimRobot(Robot):
     """MT-Coarse in real time in a child process (see module docstring)."""
 
     def __init__(self, preset: str = "cpu", config: SimRobotConfig | None = None):
+        from mrest.envs.suites import config_from_record
         from mrest.envs.suites.coarse import make_config, sensor_specs
 
         self.config = config or SimRobotConfig()
         c = self.config
-        self.env_config = replace(make_config(preset, **c.env_overrides),
+        base = config_from_record("coarse", c.record) if c.record else make_config(preset)
+        self.env_config = replace(replace(base, **c.env_overrides),
                                   physics_hz=c.physics_hz, control_hz=c.step_hz,
                                   terminate_on_success=False,
                                   episode_s=c.max_duration_s + 30.0)
@@ -129,7 +134,8 @@ class SimRobot(Robot):
     @classmethod
     def for_policy(cls, policy: Any, suite: Mapping[str, Any] | None = None, seed: int = 0,
                    **kw: Any) -> SimRobot:
-        """A sim whose camera sizes match the streams the policy was trained on."""
+        """MT-Coarse as the policy's training data recorded it (``suite["task_config"]``),
+        with camera sizes that match the streams the policy was trained on."""
         task = dict((suite or {}).get("task_config", {}))
         overrides: dict[str, Any] = {}
         for name, key in (("third_person_rgb", "third_person_size"),
@@ -137,11 +143,9 @@ class SimRobot(Robot):
             spec = getattr(policy, "streams", {}).get(name)
             if spec is not None:
                 overrides[key] = tuple(spec.shape[:2])
-        for key in ("split", "tasks", "robot_visual"):
-            if key in task:
-                overrides[key] = tuple(task[key]) if key == "tasks" else task[key]
         return cls(str(task.get("preset", "cpu")),
-                   SimRobotConfig(seed=seed, env_overrides=overrides, **kw))
+                   SimRobotConfig(seed=seed, record=task or None, env_overrides=overrides,
+                                  **kw))
 
     # ---------------------------------------------------------------- lifecycle
 
