@@ -40,14 +40,9 @@ def _resolved_weights_path(backend: str, kwargs: dict[str, Any], backbone: VLMBa
                            ) -> str | None:
     if "path" in kwargs:
         return str(kwargs["path"])
-    if backend == "mini":
-        try:
-            from mrest.pretrain.default_build import ensure_mini_backbone
-
-            return str(ensure_mini_backbone(build_if_missing=False).path)
-        except Exception:  # noqa: BLE001 - only a hint for loading
-            return None
-    return None
+    # a backbone loaded from a directory says which (the mini default build does)
+    source = getattr(backbone, "source_dir", None)
+    return str(source) if source else None
 
 
 def policy_stages(cfg: Config, suite: dict[str, Any], streams: dict[str, StreamSpec]

@@ -51,6 +51,9 @@ class MiniVLM(VLMBackbone):
     """Frozen-by-default mini backbone: (B,3,H,W) -> (B, L, N, D) tokens; texts -> (B, E)."""
 
     name = "mini"
+    source_dir: str | None = None
+    """Directory the weights were loaded from (None: random weights); checkpoints record it
+    so that a policy finds the weights it was trained with after a newer default build."""
 
     def __init__(self, cfg: MiniTowerConfig, pretrained: bool = False,
                  layers: tuple[int, ...] | None = None, meta: dict | None = None) -> None:
@@ -137,6 +140,7 @@ def load_mini(path: str | Path, layers: tuple[int, ...] | None = None,
     model = MiniVLM(MiniTowerConfig.from_json(doc["tower"]), pretrained=True, layers=layers,
                     meta={k: v for k, v in doc.items() if k in ("pretrain", "metrics")})
     model.load_state_dict(load_file(str(weights)), strict=True)
+    model.source_dir = str(path.resolve())
     return model.freeze() if freeze else model
 
 
