@@ -16,8 +16,8 @@ from mrest.data.sampler import (
 )
 from mrest.data.store import Dataset
 from mrest.data.synthetic import synthetic_stages, write_synthetic_dataset
-from mrest.schedule import IncrementalSchedule
 from mrest.streams import StageSpec
+from schedule_reference import IncrementalSchedule
 
 torch.set_num_threads(1)
 

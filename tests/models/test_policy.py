@@ -16,8 +16,9 @@ from model_test_utils import (
 from mrest.models.policy import MResTPolicy
 from mrest.models.vlm import build_backbone
 from mrest.policy_api import StagedPolicy, StageInputs
-from mrest.schedule import IncrementalSchedule, schedule_episode
+from mrest.schedule import schedule_episode
 from mrest.streams import NS_PER_S
+from schedule_reference import IncrementalSchedule
 
 INSTR = "pick up the red block"
 

@@ -21,7 +21,7 @@ API simulated evaluation uses::
     runner.records                                  # list[TickRecord], in execution order
 
 ``step_until(t)`` runs every tick with ``tau <= t`` of every stage in time order (at equal times
-upstream stages first, exactly as :meth:`mrest.schedule.IncrementalSchedule.run_until`) and
+upstream stages first, as the dataset's schedule orders them) and
 returns the newest action *available* at ``t`` (None before the first one). ``latency_s=None``
 keeps the latencies of the policy's stage specs (0 = ideal setting); a float or per-stage dict
 sets the latency-aware setting. Observe every sample captured at or before ``t`` before calling
