@@ -28,6 +28,8 @@ COMMANDS: dict[str, str] = {
     "bench": "mrest.runtime.commands.bench",
     "collect": "mrest.envs.commands",
     "replay": "mrest.envs.replay",
+    "export-model": "mrest.checkpoints.export_command",
+    "push-model": "mrest.checkpoints.push_command",
 }
 
 

@@ -16,8 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from mrest.checkpoints.format import (
-    POLICY_WEIGHTS,
     CheckpointError,
+    checkpoint_files,
     find_checkpoint,
     read_document,
     sha256_file,
@@ -71,7 +71,7 @@ def read_checkpoint(path: Path) -> tuple[Path, dict[str, Any]]:
     except CheckpointError:
         raise
     except ValueError as e:  # JSON decode errors
-        raise CheckpointError(f"checkpoint {str(path)!r} has an unreadable policy.json: {e}"
+        raise CheckpointError(f"checkpoint {str(path)!r} has an unreadable JSON document: {e}"
                               ) from e
 
 
@@ -101,9 +101,9 @@ def document_task_config(doc: dict[str, Any] | None) -> dict[str, Any]:
 def checkpoint_identity(path: Path) -> PolicyIdentity:
     """Identity of the checkpoint at ``path``; its weights must match the recorded SHA-256."""
     directory, doc = read_checkpoint(path)
-    weights = directory / POLICY_WEIGHTS
+    doc_file, weights = checkpoint_files(directory)
     if not weights.is_file():
-        raise CheckpointError(f"checkpoint {str(directory)!r}: weights file {POLICY_WEIGHTS} "
+        raise CheckpointError(f"checkpoint {str(directory)!r}: weights file {weights.name} "
                               "is missing")
     digest = sha256_file(weights)
     recorded = doc.get("weights") if isinstance(doc.get("weights"), dict) else {}
@@ -111,7 +111,7 @@ def checkpoint_identity(path: Path) -> PolicyIdentity:
         what = ("truncated or replaced" if recorded.get("bytes") is not None
                 and weights.stat().st_size != int(recorded["bytes"]) else "corrupt or altered")
         raise CheckpointError(f"checkpoint weights {str(weights)!r} do not match the SHA-256 "
-                              f"recorded in policy.json: the file is {what}")
+                              f"recorded in {doc_file.name}: the file is {what}")
     return document_identity(str(path), digest, doc)
 
 

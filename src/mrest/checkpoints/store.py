@@ -23,6 +23,7 @@ from mrest.checkpoints.format import (
     POLICY_WEIGHTS,
     RESUME_STATE,
     CheckpointError,
+    checkpoint_files,
     find_checkpoint,
     read_document,
     sha256_file,
@@ -95,17 +96,17 @@ def load_weights(path: str | os.PathLike) -> dict[str, torch.Tensor]:
 
     ckpt = find_checkpoint(path)
     doc = read_document(ckpt)
-    f = ckpt / POLICY_WEIGHTS
+    doc_file, f = checkpoint_files(ckpt)
     if not f.is_file():
         raise CheckpointError(f"checkpoint weights {str(f)!r} are missing")
     want = doc.get("weights") or {}
     if want.get("bytes") is not None and f.stat().st_size != int(want["bytes"]):
         raise CheckpointError(f"checkpoint weights {str(f)!r} are {f.stat().st_size} bytes, "
-                              f"policy.json recorded {want['bytes']}: the file is truncated "
+                              f"{doc_file.name} recorded {want['bytes']}: the file is truncated "
                               "or was replaced")
     if want.get("sha256") and sha256_file(f) != want["sha256"]:
         raise CheckpointError(f"checkpoint weights {str(f)!r} do not match the SHA-256 "
-                              "recorded in policy.json: the file is corrupt or was altered")
+                              f"recorded in {doc_file.name}: the file is corrupt or was altered")
     try:
         return load_file(str(f))
     except (SafetensorError, OSError, ValueError) as e:
@@ -151,10 +152,25 @@ def load_policy(path: str | os.PathLike, map_location: str | torch.device = "cpu
 
 
 def _rebuild_backbone(vlm: dict[str, Any], path: str | None):
+    """The recorded backend built from ``path`` or the recorded build arguments. Where the
+    recorded directory is not on this machine (a model folder copied elsewhere), it is looked
+    for where a path-less build looks (the Hugging Face cache, the shipped mini build); the
+    caller's hash check decides whether what was found is the VLM the policy was trained with."""
     kwargs = dict(vlm.get("kwargs", {}))
     if path is not None:
         kwargs["path"] = path
-    return build_backbone(vlm["backend"], **kwargs)
+    try:
+        return build_backbone(vlm["backend"], **kwargs)
+    except FileNotFoundError as e:
+        if path is None and "path" in kwargs:
+            kwargs.pop("path")
+            try:
+                return build_backbone(vlm["backend"], **kwargs)
+            except FileNotFoundError:
+                pass
+        raise CheckpointError(f"the frozen {vlm['backend']!r} VLM this policy was trained with "
+                              f"is not on this machine ({e}); pass its directory as vlm_path "
+                              "(--vlm-path DIR)") from e
 
 
 def load_resume_state(path: str | os.PathLike) -> dict[str, Any] | None:
