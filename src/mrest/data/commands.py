@@ -1,4 +1,6 @@
-"""``mrest data inspect|validate PATH``: look at a multi-rate dataset from the shell."""
+"""``mrest data inspect|validate PATH``: look at a multi-rate dataset from the shell;
+``mrest data export|import --format lerobot DIR OUT``: LeRobot v3.0 out and in
+(:mod:`mrest.data.export`)."""
 
 from __future__ import annotations
 
@@ -26,6 +28,31 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     val = dsub.add_parser("validate", help="check every chunk, checksum and timestamp")
     val.add_argument("path", help="dataset directory")
     val.set_defaults(func=run_validate)
+
+    exp = dsub.add_parser("export", help="write a multi-rate dataset as a LeRobot v3.0 dataset")
+    exp.add_argument("--format", required=True, choices=["lerobot"], help="output format")
+    exp.add_argument("path", metavar="DIR", help="multi-rate dataset directory")
+    exp.add_argument("out", metavar="OUT", help="new (or empty) output directory")
+    exp.add_argument("--fps", type=float, default=None,
+                     help="frames per second, an integer (default: the action stream's rate)")
+    exp.add_argument("--lossless", action="store_true",
+                     help="bit-exact video (H.264 on RGB at quantiser 0; larger files)")
+    exp.add_argument("--allow-dropped-frames", action="store_true",
+                     help="export even where a camera delivers two images within one frame "
+                          "period (the earlier one is then not exported)")
+    exp.add_argument("--json", action="store_true", help="print the summary as JSON")
+    exp.set_defaults(func=run_export)
+
+    imp = dsub.add_parser("import", help="bring a LeRobot v3.0 dataset into the multi-rate store")
+    imp.add_argument("--format", required=True, choices=["lerobot"], help="input format")
+    imp.add_argument("path", metavar="DIR", help="LeRobot v3.0 dataset directory")
+    imp.add_argument("out", metavar="OUT", help="new (or empty) dataset directory")
+    imp.add_argument("--single-rate", action="store_true",
+                     help="read an mrest export like any LeRobot dataset: one stream per "
+                          "feature at the dataset's fps (default: rebuild native rates from "
+                          "meta/mrest.json where present)")
+    imp.add_argument("--json", action="store_true", help="print the summary as JSON")
+    imp.set_defaults(func=run_import)
 
 
 def _open(path: str, validate: bool):
@@ -150,4 +177,36 @@ def run_validate(args: argparse.Namespace) -> int:
     ds = _open(args.path, validate=True)
     n = sum(sum(e.length.values()) for e in ds.episodes)
     print(f"ok: {len(ds.episodes)} episodes, {len(ds.streams)} streams, {n} samples verified")
+    return 0
+
+
+def run_export(args: argparse.Namespace) -> int:
+    from mrest.data.export.lerobot import export_lerobot
+
+    s = export_lerobot(args.path, args.out, fps=args.fps,
+                       codec="h264-lossless" if args.lossless else "h264",
+                       allow_dropped_frames=args.allow_dropped_frames)
+    if args.json:
+        print(json.dumps(s, indent=1))
+        return 0
+    windows = ", ".join(f"{k}={v}" for k, v in s["windows"].items())
+    dropped = sum(s["dropped_camera_images"].values())
+    print(f"wrote LeRobot {s['codebase_version']} dataset {s['out']}: {s['episodes']} episodes, "
+          f"{s['frames']} frames at {s['fps']} fps, {s['video_files']} videos ({s['codec']}); "
+          f"samples per frame window: {windows or '-'}"
+          + (f"; {dropped} camera images dropped" if dropped else ""))
+    return 0
+
+
+def run_import(args: argparse.Namespace) -> int:
+    from mrest.data.export.lerobot_import import import_lerobot
+
+    s = import_lerobot(args.path, args.out, single_rate=args.single_rate)
+    if args.json:
+        print(json.dumps(s, indent=1))
+        return 0
+    streams = ", ".join(f"{k} {v['rate_hz']:g} Hz ({v['samples']})"
+                        for k, v in s["streams"].items())
+    print(f"wrote multi-rate dataset {s['out']} ({s['mode']}): {s['episodes']} episodes; "
+          f"streams: {streams}")
     return 0

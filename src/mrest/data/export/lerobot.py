@@ -46,6 +46,7 @@ import numpy as np
 
 from mrest.data.errors import DatasetError
 from mrest.data.export import lerobot_format as lf
+from mrest.outputs import OutputPathError, check_output_dir, write_marker
 from mrest.schedule import latest_at_or_before, num_ticks, tick_time_ns, window_indices
 from mrest.streams import StreamKind, StreamSpec
 
@@ -344,7 +345,6 @@ def export_lerobot(src: str | os.PathLike, out: str | os.PathLike, fps: float | 
     :class:`DatasetError` for bad input (module docstring: what is kept).
     """
     from mrest.data.store import Dataset
-    from mrest.outputs import check_output_dir, write_marker
 
     lf.require_pyarrow()
     if codec not in lf.VIDEO_CODECS:
@@ -352,8 +352,8 @@ def export_lerobot(src: str | os.PathLike, out: str | os.PathLike, fps: float | 
                            f"{', '.join(lf.VIDEO_CODECS)})")
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise DatasetError("the output exists and is not an empty directory; pass a new path",
-                           path=out)
+        raise OutputPathError(f"OUT {str(out)!r} exists and is not an empty directory; pass a "
+                              "new path")
     check_output_dir(out, OUTPUT_KIND, "OUT")
     ds = Dataset.open(src, validate=False)
     if not ds.episodes:

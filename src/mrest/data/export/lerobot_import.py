@@ -34,6 +34,7 @@ import numpy as np
 from mrest.data.errors import DatasetError
 from mrest.data.export import lerobot_format as lf
 from mrest.data.export.lerobot import EXPORT_FORMAT, EXPORT_VERSION
+from mrest.outputs import OutputPathError
 from mrest.schedule import tick_time_ns
 from mrest.streams import NS_PER_S, StreamKind, StreamSpec
 
@@ -306,10 +307,11 @@ def import_lerobot(src: str | os.PathLike, out: str | os.PathLike,
     lf.require_pyarrow()
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise DatasetError("the output exists and is not an empty directory; pass a new path",
-                           path=out)
+        raise OutputPathError(f"OUT {str(out)!r} exists and is not an empty directory; pass a "
+                              "new path")
     if not out.parent.is_dir():
-        raise DatasetError("the output's parent directory does not exist", path=out)
+        raise OutputPathError(f"OUT {str(out)!r}: the directory {str(out.parent)!r} does not "
+                              "exist; create it first")
     lay = lf.load_layout(src)
     rec = _read_record(lay)
     tmp = lf.tmp_sibling(out)
