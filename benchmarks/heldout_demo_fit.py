@@ -49,7 +49,7 @@ def fit_on(policy, data: str, max_episodes: int, near: int, batch: int = 256) ->
         with torch.no_grad():
             parts = policy.batch_parts(b)
             raw = parts[policy.head_stage]["raw"]
-        _localisation_errors(policy, b, parts, errs)
+            _localisation_errors(policy, b, parts, errs)
         raw = raw.view(len(raw), policy.horizon, policy.action_dim)[:, 0]
         act = b.action if b.action.dim() == 2 else b.action[:, 0]
         target = policy.normalizer.normalize(policy.action_stream, act)
