@@ -231,7 +231,7 @@ class _Files:
 
     def video(self, p: _Plan) -> tuple[lf.VideoWriter, int, int]:
         w = self.videos.get(p.key)
-        if w is not None and w.path.stat().st_size >= lf.VIDEO_FILE_SIZE_MB * 2**20:
+        if w is not None and w.size_bytes() >= lf.VIDEO_FILE_SIZE_MB * 2**20:
             w.close()
             del self.videos[p.key]
             self.video_n[p.key] += 1

@@ -241,6 +241,13 @@ class VideoWriter:
             self._gen.send(np.ascontiguousarray(f, dtype=np.uint8))
         self.frames += len(frames)
 
+    def size_bytes(self) -> int:
+        """Bytes ffmpeg has written so far (0 before it created the file)."""
+        try:
+            return self.path.stat().st_size
+        except FileNotFoundError:
+            return 0
+
     def close(self) -> None:
         if self._gen is not None:
             self._gen.close()
@@ -265,7 +272,7 @@ class VideoCursor:
             gen = imageio_ffmpeg.read_frames(str(self.path), pix_fmt="rgb24")
             meta = next(gen)
         except (OSError, RuntimeError, StopIteration) as e:
-            raise DatasetError(f"cannot decode video {str(self.path)!r}: {e}") from e
+            raise DatasetError(f"cannot decode video {str(self.path)!r}: {_last_line(e)}") from e
         self.size = tuple(int(v) for v in meta["size"])  # (W, H)
         self._gen, self._pos = gen, 0
 
@@ -292,6 +299,12 @@ class VideoCursor:
             self._gen = None
 
 
+def _last_line(text: object) -> str:
+    """ffmpeg's multi-line errors as their last line (what went wrong), for a one-line error."""
+    lines = [ln.strip() for ln in str(text).splitlines() if ln.strip()]
+    return lines[-1] if lines else "unknown error"
+
+
 def video_frame_times(path: Path) -> np.ndarray:
     """Presentation time (s) of every frame of a video, as ffmpeg decodes it."""
     import imageio_ffmpeg
@@ -300,7 +313,7 @@ def video_frame_times(path: Path) -> np.ndarray:
            "-map", "0:v:0", "-vf", "showinfo", "-f", "null", "-"]
     res = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if res.returncode != 0:
-        raise DatasetError(f"cannot decode video {str(path)!r}: {res.stderr.strip()[-300:]}")
+        raise DatasetError(f"cannot decode video {str(path)!r}: {_last_line(res.stderr)}")
     return np.array([float(m) for m in re.findall(r"pts_time:\s*([-0-9.e]+)", res.stderr)])
 
 
