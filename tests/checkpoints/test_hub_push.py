@@ -44,7 +44,7 @@ def test_without_a_token(folder, monkeypatch, capsys):
     monkeypatch.delenv("HF_TOKEN", raising=False)
     rc = main(["push-model", str(folder), "--repo-id", "someone/tiny"])
     err = capsys.readouterr().err
-    assert rc == 2 and "huggingface-cli login" in err and "HF_TOKEN" in err
+    assert rc == 2 and "hf auth login" in err and "HF_TOKEN" in err
 
 
 def test_checks_come_before_the_hub(folder, tmp_path, monkeypatch):

@@ -196,7 +196,7 @@ def test_the_card_states_suite_streams_chain_data_and_results(exported, evals,
         assert f"[{100 * lo:.1f}, {100 * hi:.1f}]" in index[d["split"]]["metrics"][0]["name"]
     # the VLM and how to get it, and how to load the folder
     assert doc["vlm"]["identity"]["weights_sha256"] in card
-    assert "huggingface-cli download openai/clip-vit-base-patch32" in card
+    assert "hf download openai/clip-vit-base-patch32" in card
     assert "from_pretrained(" in card and "mrest eval --checkpoint FOLDER" in card
 
 

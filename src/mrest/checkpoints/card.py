@@ -290,11 +290,11 @@ def _vlm(doc: dict[str, Any]) -> str:
             lines += ["", f"To get them: the policy was trained with the CLIP weights saved in "
                       f"`{recorded}` on the training machine; copy that directory and pass it "
                       "as `vlm_path=DIR` (`--vlm-path DIR`). If it was a copy of "
-                      f"`{hub}`, `huggingface-cli download {hub}` (filling the Hugging Face "
+                      f"`{hub}`, `hf download {hub}` (filling the Hugging Face "
                       "cache, which loading finds offline) works too."]
         else:
             lines += ["",
-                      f"To get them: `huggingface-cli download {hub}` on a machine with "
+                      f"To get them: `hf download {hub}` on a machine with "
                       "internet fills the Hugging Face cache, which loading finds offline "
                       "(copy `~/.cache/huggingface` to an offline machine); or save the model "
                       "to a directory and pass it as `vlm_path=DIR` (`--vlm-path DIR`)."]
@@ -315,7 +315,7 @@ def _usage(doc: dict[str, Any]) -> str:
 
 ```bash
 # install mrest as its README says, then, if this folder came from a hub:
-huggingface-cli download REPO_ID --local-dir FOLDER
+hf download REPO_ID --local-dir FOLDER
 ```
 
 ```python

@@ -3,7 +3,7 @@
 Nothing else in mrest touches the network. :func:`push_to_hub` checks the folder first (a
 model folder whose weights match their recorded SHA-256, with its card), then needs the
 optional ``huggingface_hub`` package (``pip install 'mrest[hub]'``; transformers already
-brings it) and a token (``token=``, ``HF_TOKEN`` or a saved ``huggingface-cli login``; looking
+brings it) and a token (``token=``, ``HF_TOKEN`` or a saved ``hf auth login``; looking
 it up reads the environment and a local file only), and only then creates the repository (if
 missing) and uploads the folder, without mrest's output marker. Every refusal is a
 :class:`HubError` naming what to do.
@@ -64,7 +64,7 @@ def push_to_hub(folder: str | os.PathLike, repo_id: str, private: bool = False,
     hub = _hub_module()
     token = token or hub.get_token()
     if not token:
-        raise HubError("no Hugging Face token: run `huggingface-cli login`, set HF_TOKEN, or "
+        raise HubError("no Hugging Face token: run `hf auth login`, set HF_TOKEN, or "
                        "pass --token")
     api = hub.HfApi(token=token)
     try:

@@ -15,7 +15,7 @@ Security is the checkpoints': :func:`from_pretrained` is :func:`~mrest.checkpoin
 load_policy` -- safetensors only, the weights' SHA-256 checked against config.json, the frozen
 VLM (identified by hash, never copied) rebuilt on this machine and hash-checked. Nothing is
 unpickled and nothing is downloaded: ``from_pretrained`` takes a local folder only (get a
-published folder with ``huggingface-cli download REPO --local-dir FOLDER`` first).
+published folder with ``hf download REPO --local-dir FOLDER`` first).
 Publishing is :mod:`mrest.checkpoints.hub`, run only by ``mrest push-model``.
 """
 
@@ -72,7 +72,7 @@ def from_pretrained(folder: str | os.PathLike, vlm_path: str | os.PathLike | Non
     if not p.exists():
         raise CheckpointError(
             f"no model folder at {str(folder)!r}: from_pretrained reads a local folder and never "
-            "downloads (to use a published one, run `huggingface-cli download REPO_ID "
+            "downloads (to use a published one, run `hf download REPO_ID "
             "--local-dir FOLDER` first)")
     return load_policy(p, map_location=map_location,
                        vlm_path=None if vlm_path is None else str(vlm_path))

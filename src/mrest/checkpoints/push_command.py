@@ -11,7 +11,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "push-model", help="publish a model folder to the Hugging Face Hub",
         description="Upload a folder written by `mrest export-model` to a Hub model "
         "repository (created if missing). Needs huggingface_hub (pip install 'mrest[hub]') "
-        "and a token (huggingface-cli login, HF_TOKEN or --token).")
+        "and a token (hf auth login, HF_TOKEN or --token).")
     p.add_argument("folder", help="the model folder")
     p.add_argument("--repo-id", required=True, help="OWNER/NAME of the Hub model repository")
     p.add_argument("--private", action="store_true", help="create the repository private")
