@@ -223,6 +223,15 @@ def test_existing_output_is_never_written_into(synthetic, tmp_path, capsys) -> N
     assert [p.name for p in out.iterdir()] == ["keep.txt"]
 
 
+def test_an_existing_empty_directory_is_filled_in_place(synthetic, tmp_path) -> None:
+    out = tmp_path / "empty"
+    out.mkdir()
+    inode = out.stat().st_ino
+    lr.export_lerobot(synthetic, out, codec="h264-lossless")
+    assert out.stat().st_ino == inode and (out / "meta/info.json").is_file()
+    assert [p.name for p in tmp_path.iterdir()] == ["empty"]
+
+
 def test_a_failure_midway_leaves_no_output(synthetic, tmp_path, monkeypatch) -> None:
     real = lr._episode
     calls = []

@@ -361,7 +361,7 @@ def export_lerobot(src: str | os.PathLike, out: str | os.PathLike, fps: float | 
     fps_i = resolve_fps(ds.streams, fps)
     plans, dropped = _plan(ds, fps_i, allow_dropped_frames)
     tasks = list(dict.fromkeys(e.instruction for e in ds.episodes))
-    tmp = lf.tmp_sibling(out)
+    tmp = lf.tmp_sibling(out.resolve())
     shutil.rmtree(tmp, ignore_errors=True)
     files = _Files(tmp, plans, fps_i, codec)
     try:
@@ -375,7 +375,7 @@ def export_lerobot(src: str | os.PathLike, out: str | os.PathLike, fps: float | 
         files.close()
         _write_meta(tmp, ds, plans, rows, stats, tasks, fps_i, codec, total)
         write_marker(tmp, OUTPUT_KIND)
-        lf.publish_dir(tmp, out)
+        lf.publish_dir(tmp, out.resolve())
     except BaseException:
         files.close()
         shutil.rmtree(tmp, ignore_errors=True)

@@ -95,10 +95,18 @@ def tmp_sibling(out: Path) -> Path:
 
 
 def publish_dir(tmp: Path, out: Path) -> None:
-    """Move a finished ``tmp`` into place at ``out`` (which must be absent or empty)."""
-    if out.is_dir() and not any(out.iterdir()):
-        out.rmdir()
-    os.rename(tmp, out)
+    """Move a finished ``tmp`` into place at ``out``: one rename where ``out`` is absent; where
+    it is an existing empty directory (perhaps someone's working directory), its entries move
+    into it and ``out`` itself stays."""
+    if not out.exists():
+        os.rename(tmp, out)
+        return
+    if not out.is_dir() or any(out.iterdir()):
+        raise DatasetError("the output appeared while it was being written; nothing was moved "
+                           "into it", path=out)
+    for child in tmp.iterdir():
+        os.rename(child, out / child.name)
+    tmp.rmdir()
 
 
 # ----------------------------------------------------------------------------- arrow columns

@@ -314,7 +314,7 @@ def import_lerobot(src: str | os.PathLike, out: str | os.PathLike,
                               "exist; create it first")
     lay = lf.load_layout(src)
     rec = _read_record(lay)
-    tmp = lf.tmp_sibling(out)
+    tmp = lf.tmp_sibling(out.resolve())
     shutil.rmtree(tmp, ignore_errors=True)
     try:
         if rec is not None and not single_rate:
@@ -325,7 +325,7 @@ def import_lerobot(src: str | os.PathLike, out: str | os.PathLike,
                 skip = {c for s in rec.get("streams", [])
                         for c in (s.get("time_column"), s.get("index_column"))}
             summary = _import_generic(lay, tmp, skip)
-        lf.publish_dir(tmp, out)
+        lf.publish_dir(tmp, out.resolve())
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
