@@ -299,10 +299,13 @@ def _vlm(doc: dict[str, Any]) -> str:
                       "(copy `~/.cache/huggingface` to an offline machine); or save the model "
                       "to a directory and pass it as `vlm_path=DIR` (`--vlm-path DIR`)."]
     elif backend == "mini":
-        lines += ["", "To get them: the `mini` backbone ships inside the mrest package "
-                  "(`pip install mrest`); where the installed mrest ships another build, "
-                  "`mrest pretrain-vlm --out DIR` rebuilds this one from its seed and "
-                  "`vlm_path=DIR` (`--vlm-path DIR`) points at it."]
+        version = (doc.get("export") or {}).get("mrest_version", "?")
+        lines += ["", f"To get them: install mrest (this folder was exported by mrest {version}): "
+                  "its default `mini` build ships inside the package, or is built once into "
+                  "the cache from its seed (no download), and loading finds it. If your mrest "
+                  "ships another build (the hash check says so), `mrest pretrain-vlm --out DIR`"
+                  f" of mrest {version} reproduces this one; pass it as `vlm_path=DIR` "
+                  "(`--vlm-path DIR`)."]
     elif recorded:
         lines += ["", f"The training machine had them in `{recorded}`; pass your copy as "
                   "`vlm_path=DIR` (`--vlm-path DIR`)."]
