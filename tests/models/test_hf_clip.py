@@ -50,7 +50,7 @@ def test_identity_is_stable_and_weight_sensitive(clip_dir, tmp_path):
 
 
 def test_missing_weights_error_says_how_to_provide(tmp_path):
-    with pytest.raises(VLMWeightsNotFound, match="huggingface-cli download"):
+    with pytest.raises(VLMWeightsNotFound, match="hf download"):
         build_backbone("hf-clip", path=tmp_path / "nowhere")
     assert not local_weights_available(path=tmp_path / "nowhere")
 

@@ -22,7 +22,7 @@ import platform
 import sys
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -34,16 +34,23 @@ from mrest.runtime.precision import PrecisionConfig, cpu_bf16_support, with_prec
 from mrest.streams import StageSpec, StreamKind, StreamSpec
 
 
+def _coarse_rate(stage: str) -> float:
+    """A stage's rate in MT-Coarse's default chain (the benchmark stands in for that policy)."""
+    from mrest.envs.suites.coarse import default_stages
+
+    return next(s.rate_hz for s in default_stages() if s.name == stage)
+
+
 @dataclass(frozen=True)
 class BenchConfig:
     """What the runtime benchmark runs."""
 
     duration_s: float = 10.0
     """Seconds of each mode (multi-rate, then synchronous)."""
-    slow_hz: float = 5.0
-    """Slow (VLM) stage rate."""
-    mid_hz: float = 20.0
-    """Mid (wrist + fusion) stage rate."""
+    slow_hz: float = field(default_factory=lambda: _coarse_rate("slow"))
+    """Slow (VLM) stage rate (default: MT-Coarse's chain, the suite that owns it)."""
+    mid_hz: float = field(default_factory=lambda: _coarse_rate("mid"))
+    """Mid (wrist + fusion) stage rate (default: MT-Coarse's chain)."""
     fast_hz: float = 200.0
     """Fast (head) stage rate."""
     image_size: int = 224

@@ -37,7 +37,7 @@ def _missing_weights_message(what: str, hub_id: str | None) -> str:
     hub = hub_id or "openai/clip-vit-base-patch32"
     return (
         f"CLIP weights not found for {what!r} (offline; mrest never downloads weights). "
-        f"To provide them: on a machine with internet run `huggingface-cli download {hub}`, "
+        f"To provide them: on a machine with internet run `hf download {hub}`, "
         f"then copy its Hugging Face cache (~/.cache/huggingface/hub) to this machine, or save "
         f"the model to a directory and pass `--vlm-path DIR` (config `vlm.path=DIR`). "
         f"Without CLIP weights use `vlm.backend=mini`."

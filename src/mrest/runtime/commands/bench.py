@@ -20,8 +20,10 @@ def add_runtime_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=10.0,
                    help="seconds of each mode, multi-rate then synchronous (default 10)")
     p.add_argument("--fast-hz", type=float, default=200.0, help="fast stage rate (default 200)")
-    p.add_argument("--mid-hz", type=float, default=20.0, help="mid stage rate (default 20)")
-    p.add_argument("--slow-hz", type=float, default=5.0, help="slow stage rate (default 5)")
+    p.add_argument("--mid-hz", type=float, default=None,
+                   help="mid stage rate (default: MT-Coarse's mid stage, 20)")
+    p.add_argument("--slow-hz", type=float, default=None,
+                   help="slow stage rate (default: MT-Coarse's slow stage, 5)")
     p.add_argument("--image-size", type=int, default=224, help="camera side (default 224)")
     p.add_argument("--intra-op-threads", type=int, default=1,
                    help="torch threads per stage thread (default 1)")
@@ -55,6 +57,8 @@ def main(argv: list[str] | None = None) -> int:
 def run_cli(args: argparse.Namespace) -> int:
     for flag in ("duration", "fast_hz", "mid_hz", "slow_hz"):
         v = getattr(args, flag)
+        if v is None and flag in ("mid_hz", "slow_hz"):
+            continue  # the suite's rate (BenchConfig's default)
         if not (math.isfinite(v) and v > 0):
             raise UserError(f"--{flag.replace('_', '-')} must be a finite number > 0, got {v}")
     for flag, v, low in (("--image-size", args.image_size, 32),
@@ -70,8 +74,9 @@ def run_cli(args: argparse.Namespace) -> int:
         check_output_file(args.json, "--json", make_parent=True)
     from mrest.runtime.bench import BenchConfig, run_benchmark
 
-    cfg = BenchConfig(duration_s=args.duration, fast_hz=args.fast_hz, mid_hz=args.mid_hz,
-                      slow_hz=args.slow_hz, image_size=args.image_size,
+    rates = {k: getattr(args, k) for k in ("mid_hz", "slow_hz") if getattr(args, k) is not None}
+    cfg = BenchConfig(duration_s=args.duration, fast_hz=args.fast_hz, **rates,
+                      image_size=args.image_size,
                       intra_op_threads=args.intra_op_threads,
                       background_nice=args.background_nice, sync_threads=args.sync_threads,
                       precision=args.precision, channels_last=args.channels_last,
