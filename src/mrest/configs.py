@@ -260,7 +260,10 @@ def preset(name: str) -> Config:
                                 width=64, fusion_layers=2, heads=4, ff_dim=128, dropout=0.0,
                                 head_hidden=256, target_token=True, goal_token=True,
                                 wrist_keypoint=True, action_chunk=CHUNK),
-            augment=AugmentConfig(third_person_offsets=5),
+            # wrist colour kept: a hue shift of up to 0.5 (and grayscale) on most wrist images
+            # erases the colour that names the target; 0.02 + no grayscale measured 38.0 % vs
+            # 27.3 % on the same demos and validation episodes (docs/benchmarks.md)
+            augment=AugmentConfig(third_person_offsets=5, hue=(0.0, 0.02), grayscale_p=0.0),
             # one intra-op thread: on a busy 2-core box two threads ran ~14x slower (spinning
             # OpenMP workers), and at these sizes a second thread gains little when idle
             # keypoint tokens + their auxiliary loss: with a few hundred demonstrations the
