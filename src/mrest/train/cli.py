@@ -14,7 +14,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                     "e.g. --set train.epochs=3 --set policy.wrist_widths=16,32,64 "
                     "--set policy.wrist_blocks=2,2,2 "
                     "--set vlm.backend=hf-clip. Re-running with the same --out resumes from "
-                    "the last checkpoint.")
+                    "the last checkpoint. Under torchrun (torchrun --nproc_per_node N -m "
+                    "mrest train ...) it trains data-parallel: train.batch_size is the global "
+                    "batch, split across the processes (docs/distributed.md).")
     p.add_argument("--data", required=True, help="dataset directory (mrest multi-rate store)")
     p.add_argument("--preset", choices=PRESETS, default="cpu", help="config preset")
     p.add_argument("--out", required=True, help="run directory (checkpoint, logs, cache)")
@@ -103,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
                     epoch_end=epoch_end)
     except (DatasetError, VLMWeightsNotFound) as e:
         raise UserError(str(e)) from None
-    if not args.quiet:
+    if not args.quiet and res.rank == 0:  # under torchrun, rank 0 reports for all
         print(json.dumps({"checkpoint": str(res.checkpoint), "epochs": res.epochs_done,
                           "steps": res.steps, "loss": res.last_loss,
                           "samples_per_s": round(res.samples_per_s, 1)}))

@@ -137,6 +137,16 @@ class TrainData:
             if len(out) >= steps:
                 return out[:steps]
 
+    def label_count(self, indices: Sequence[int]) -> int:
+        """Action labels the behaviour-cloning loss of these items averages over: the entries
+        of each item's chunk that lie inside its episode (``action_valid`` of their batch)."""
+        total = 0
+        for i in indices:
+            ep, _ = self.sampler.locate(int(i))
+            n = len(self._vectors[(ep, self.action_stream)])
+            total += min(self.action_chunk, n - self.sampler.action_index(int(i)))
+        return total
+
     # ---------------------------------------------------------------- statistics
     def vector_samples(self) -> dict[str, np.ndarray]:
         """stream -> all samples of the training episodes, (N, d) float64 (normaliser fit)."""

@@ -90,9 +90,10 @@ class FeatureCache:
             if have_f is None or not np.isin(want, have_f).all():
                 need = want if have_f is None else np.union1d(want, have_f)
                 feats = compute_features(ds, ep, stream, need, policy, batch_size)
+                tmp = f"{path}.{os.getpid()}.tmp"  # several ranks may write the same file
                 save_file({"frames": torch.from_numpy(need.astype(np.int64)),
-                           "features": feats}, str(path) + ".tmp")
-                os.replace(str(path) + ".tmp", path)
+                           "features": feats}, tmp)
+                os.replace(tmp, path)
                 have_f, have_x = need.astype(np.int64), feats
                 built.append(ep)
             out_frames[ep], out_feats[ep] = have_f, have_x
@@ -151,6 +152,6 @@ def _load(path: Path) -> tuple[np.ndarray | None, torch.Tensor | None]:
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp = path.with_suffix(f"{path.suffix}.{os.getpid()}.tmp")
     tmp.write_text(text)
     os.replace(tmp, path)

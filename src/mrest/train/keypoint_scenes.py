@@ -44,8 +44,13 @@ class KeypointScenes:
     def __len__(self) -> int:
         return len(self.instructions)
 
-    def batch(self, n: int, generator: torch.Generator) -> SceneBatch:
+    def batch(self, n: int, generator: torch.Generator, rows: tuple[int, int] | None = None
+              ) -> SceneBatch:
+        """``n`` random scenes; ``rows`` (start, stop) keeps that slice of them (a rank's
+        share of the step's scenes: every rank draws the same ``n``)."""
         idx = torch.randint(0, len(self), (n,), generator=generator)
+        if rows is not None:
+            idx = idx[rows[0]:rows[1]]
         return SceneBatch(self.features[idx].float(), [self.instructions[i] for i in idx],
                           self.xy[idx], self.valid[idx])
 

@@ -3,7 +3,8 @@
 ``train(cfg, data, out)``: builds the policy for the dataset's streams and suite stages, fits the
 normaliser, opens (or builds) the frozen-feature cache, then runs AdamW with warm-up + cosine
 over rate-aware batches, writing TensorBoard scalars and, every ``ckpt_every_epochs``, a
-checkpoint with the state to resume exactly where it stopped.
+checkpoint with the state to resume exactly where it stopped. Under ``torchrun`` the same loop
+runs data-parallel, one global batch per step (``mrest.train.distributed``).
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from mrest.models.policy import MResTPolicy, TrainBatch
 from mrest.outputs import mark_if_new
 from mrest.stage_chain import chain_text
 from mrest.train.data import TrainData
+from mrest.train.distributed import DistContext, global_loss, init_from_env, item_groups, step_share
 from mrest.train.feature_cache import FeatureCache
 from mrest.train.keypoint_scenes import KeypointScenes, build_keypoint_scenes
 from mrest.train.optim import make_optimizer, make_scheduler
@@ -43,6 +45,8 @@ class TrainResult:
     last_loss: float
     samples_per_s: float
     history: list[dict[str, float]] = field(default_factory=list)
+    rank: int = 0
+    """This process's rank under torchrun (0 alone): only rank 0 writes and reports."""
 
 
 def _log(msg: str, quiet: bool) -> None:
@@ -101,16 +105,28 @@ def keypoint_scenes(cfg: Config, policy: MResTPolicy, ds: Dataset, tdata: TrainD
 
 
 def open_cache(cfg: Config, out: Path, ds: Dataset, policy: MResTPolicy, tdata: TrainData,
-               quiet: bool = True) -> FeatureCache | None:
+               quiet: bool = True, ctx: DistContext | None = None) -> FeatureCache | None:
+    """The frozen-feature cache of the training episodes (built where missing). Under torchrun
+    each rank first builds the missing files of every ``world``-th episode, then, after a
+    barrier, all of them read the whole cache."""
     if not cfg.train.feature_cache or cfg.vlm.finetune or policy.tp_stream is None:
         return None
     cache_dir = Path(cfg.train.cache_dir) if cfg.train.cache_dir else out / "feature_cache"
     frames = tdata.third_person_frames(policy.tp_stream)
     t0 = time.perf_counter()
+    built = 0
+    if ctx is not None and ctx.active:
+        mine = list(frames)[ctx.rank::ctx.world]
+        if mine:
+            built = len(FeatureCache.open(cache_dir, ds, policy,
+                                          {e: frames[e] for e in mine}).built)
+        ctx.barrier()
+        built = int(ctx.sum(built))
     cache = FeatureCache.open(cache_dir, ds, policy, frames)
     n = sum(len(f) for f in frames.values())
     _log(f"feature cache {cache.directory}: {n} frames x {cache.num_offsets} offsets, "
-         f"{len(cache.built)} episodes computed in {time.perf_counter() - t0:.1f}s", quiet)
+         f"{built + len(cache.built)} episodes computed in {time.perf_counter() - t0:.1f}s",
+         quiet)
     return cache
 
 
@@ -132,14 +148,19 @@ def preload_images(cfg: Config, policy: MResTPolicy, tdata: TrainData,
 
 def train_step(policy: MResTPolicy, opt: torch.optim.Optimizer, batch: TrainBatch,
                params: list[torch.nn.Parameter], grad_clip: float,
-               marks: list[float] | None = None) -> tuple[dict[str, float], torch.Tensor]:
+               marks: list[float] | None = None, model: torch.nn.Module | None = None,
+               loss_scale: float = 1.0) -> tuple[dict[str, float], torch.Tensor]:
     """Forward, backward, gradient clipping and AdamW on one batch -> (loss info, grad norm).
 
     ``params``: ``policy.trainable_parameters()``, listed once by the caller. ``marks``, if
     given, gets ``time.perf_counter()`` after the forward, the backward and the update (the
-    throughput benchmark's breakdown times this very function).
+    throughput benchmark's breakdown times this very function). ``model``: the policy in
+    DistributedDataParallel under torchrun, whose backward averages gradients over ranks;
+    ``loss_scale`` weights this rank's loss in that mean (``distributed.loss_scales``).
     """
-    loss, info = policy(batch)
+    loss, info = (policy if model is None else model)(batch)
+    if loss_scale != 1.0:
+        loss = loss * loss_scale
     _mark(marks)
     opt.zero_grad(set_to_none=True)
     loss.backward()
@@ -165,20 +186,40 @@ def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = True,
     would), leaving a checkpoint that ``resume`` continues from as if nothing happened.
     ``epoch_end(epochs_done, policy)`` runs after each epoch's checkpoint (the paper's
     evaluation protocol hooks in here: ``mrest.eval.protocol.TrainingEvalProtocol``).
+
+    Started by ``torchrun`` (``WORLD_SIZE`` > 1 in the environment), every process runs this
+    on its share of each global batch (``mrest.train.distributed``); rank 0 alone writes the
+    checkpoint, config, TensorBoard logs and progress, and runs ``epoch_end``.
     """
     t = cfg.train
     cfg.validate()
     check_device(t.device)
-    if resume and _has_ckpt(Path(out) / "checkpoint"):
+    ctx = init_from_env(t.device)
+    ok = False
+    try:
+        res = _train(cfg, data, out, ctx, resume, stop_after_epoch, quiet, progress, epoch_end)
+        ok = True
+        return res
+    finally:
+        ctx.close(ok)
+
+
+def _train(cfg: Config, data: str | Path, out: str | Path, ctx: DistContext, resume: bool,
+           stop_after_epoch: int | None, quiet: bool, progress: bool,
+           epoch_end: Callable[[int, MResTPolicy], None] | None) -> TrainResult:
+    t = cfg.train
+    quiet = quiet or not ctx.is_main
+    if resume and ctx.is_main and _has_ckpt(Path(out) / "checkpoint"):
         check_resume(Path(out), cfg, data)
     if t.num_threads:
         torch.set_num_threads(t.num_threads)
     ds, policy, vlm_build, tdata = setup(cfg, data, quiet)
-    out = mark_if_new(out, "train")
-    policy.to(t.device)
-    cache = open_cache(cfg, out, ds, policy, tdata, quiet)
+    out = ctx.main_first(lambda: mark_if_new(out, "train"))
+    policy.to(ctx.device if ctx.active else t.device)
+    cache = open_cache(cfg, out, ds, policy, tdata, quiet, ctx)
     preload_images(cfg, policy, tdata, cache, quiet)
-    scenes = keypoint_scenes(cfg, policy, ds, tdata, quiet)
+    scenes = ctx.broadcast(keypoint_scenes(cfg, policy, ds, tdata, quiet) if ctx.is_main
+                           else None)
     scene_rng = torch.Generator().manual_seed(t.seed)
 
     steps_per_epoch = t.steps_per_epoch or len(
@@ -190,34 +231,50 @@ def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = True,
     ckpt_dir = out / "checkpoint"
     start_epoch, step = 0, 0
     history: list[dict[str, float]] = []
-    state = load_resume_state(ckpt_dir) if resume and _has_ckpt(ckpt_dir) else None
+    # rank 0 reads the resume state for everyone (its weights reach the others through DDP)
+    state = ctx.broadcast(load_resume_state(ckpt_dir) if ctx.is_main and resume
+                          and _has_ckpt(ckpt_dir) else None)
     if state is not None:
-        start_epoch, step, history = _restore(state, ckpt_dir, policy, opt, sched)
+        start_epoch, step, history = _restore(state, ckpt_dir if ctx.is_main else None,
+                                              policy, opt, sched)
         _log(f"resumed from {ckpt_dir} at epoch {start_epoch} (step {step})", quiet)
-    (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
+    model = ctx.wrap(policy)
+    group_of = item_groups(tdata.groups, len(tdata.sampler)) if ctx.active else None
+    if ctx.is_main:
+        (out / "config.json").write_text(json.dumps(cfg.to_dict(), indent=1))
     _log(f"{len(tdata.episodes)} episodes, {tdata.num_items} control ticks, "
          f"{steps_per_epoch} steps/epoch x {t.epochs} epochs, batch {t.batch_size}, "
          f"{sum(p.numel() for p in policy.trainable_parameters()):,} trainable params", quiet)
+    if ctx.active:
+        _log(f"{ctx.world} processes ({ctx.backend}): each step's batch of {t.batch_size} is "
+             "split across them", quiet)
 
-    writer = _tensorboard(out / "tb")
+    writer = _tensorboard(out / "tb") if ctx.is_main else None
     bar = _progress_bar(total_steps, step, progress and not quiet)
     last_loss, rate = float("nan"), 0.0
     epoch = start_epoch
     try:
         for epoch in range(start_epoch, t.epochs):
             policy.train()
+            ctx.seed_epoch(t.seed, epoch)
             batches = tdata.epoch_batches(epoch, t.batch_size, t.rate_grouped, t.seed,
                                           steps_per_epoch)
             ep_losses, t0, n_samples = [], time.perf_counter(), 0
             for idx in batches:
-                batch = tdata.make_batch(idx, cache)
+                share = step_share(ctx, idx, group_of, tdata.label_count,
+                                   t.keypoint_scene_batch)
+                batch = tdata.make_batch(share.indices, cache)
                 if scenes is not None:
-                    batch.scenes = scenes.batch(t.keypoint_scene_batch, scene_rng)
-                info, gnorm = train_step(policy, opt, batch, params, t.grad_clip)
+                    batch.scenes = scenes.batch(t.keypoint_scene_batch, scene_rng,
+                                                share.scenes if ctx.active else None)
+                    if not batch.scenes.instructions:  # this rank's share of scenes is empty
+                        batch.scenes = None
+                info, gnorm = train_step(policy, opt, batch, params, t.grad_clip,
+                                         model=model, loss_scale=share.scale)
                 sched.step()
                 step += 1
                 n_samples += len(idx)
-                last_loss = info["loss"]
+                last_loss = global_loss(ctx, info["loss"], share.scale)
                 ep_losses.append(last_loss)
                 rate = n_samples / max(1e-9, time.perf_counter() - t0)
                 if writer is not None and step % t.log_every_steps == 0:
@@ -235,9 +292,10 @@ def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = True,
             if writer is not None:
                 writer.add_scalar("epoch/loss", history[-1]["loss"], epoch + 1)
             done = epoch + 1
-            if done % t.ckpt_every_epochs == 0 or done == t.epochs or done == stop_after_epoch:
+            if ctx.is_main and (done % t.ckpt_every_epochs == 0 or done == t.epochs
+                                or done == stop_after_epoch):
                 _save(ckpt_dir, policy, cfg, vlm_build, ds, done, step, history, opt, sched)
-            if epoch_end is not None:
+            if epoch_end is not None and ctx.is_main:
                 epoch_end(done, policy)
             if stop_after_epoch is not None and done >= stop_after_epoch:
                 break
@@ -246,12 +304,13 @@ def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = True,
             bar.close()
         if writer is not None:
             writer.close()
-    if not _has_ckpt(ckpt_dir):  # zero epochs to run: still leave a loadable policy
+    if ctx.is_main and not _has_ckpt(ckpt_dir):  # zero epochs: still leave a loadable policy
         _save(ckpt_dir, policy, cfg, vlm_build, ds, start_epoch, step, history, opt, sched)
     epochs_done = history[-1]["epoch"] if history else start_epoch
     _log(f"checkpoint {ckpt_dir} (epoch {epochs_done}, loss {last_loss:.4f})", quiet)
     return TrainResult(out=out, checkpoint=ckpt_dir, epochs_done=int(epochs_done), steps=step,
-                       last_loss=last_loss, samples_per_s=rate, history=history)
+                       last_loss=last_loss, samples_per_s=rate, history=history,
+                       rank=ctx.rank)
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -343,13 +402,14 @@ def _save(ckpt_dir: Path, policy: MResTPolicy, cfg: Config, vlm_build: dict[str,
     save_checkpoint(ckpt_dir, policy, cfg, vlm_build, ds.suite, progress, resume_state)
 
 
-def _restore(state: dict[str, Any], ckpt_dir: Path, policy: MResTPolicy,
+def _restore(state: dict[str, Any], ckpt_dir: Path | None, policy: MResTPolicy,
              opt: torch.optim.Optimizer, sched: torch.optim.lr_scheduler.LRScheduler
              ) -> tuple[int, int, list[dict[str, float]]]:
+    """Continue from ``state``; the weights from ``ckpt_dir`` (None: they come from rank 0)."""
     from mrest.checkpoints.store import load_weights
 
-    weights = load_weights(ckpt_dir)
-    policy.load_state_dict(weights, strict=False)
+    if ckpt_dir is not None:
+        policy.load_state_dict(load_weights(ckpt_dir), strict=False)
     opt.load_state_dict(state["optimizer"])
     sched.load_state_dict(state["scheduler"])
     torch.set_rng_state(state["torch_rng"])
