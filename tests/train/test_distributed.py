@@ -212,7 +212,7 @@ def test_label_weighted_part_gradients_sum_to_the_global_batch_gradient(dataset,
     assert checked_uneven
 
 
-def test_one_process_without_torchrun_is_untouched(monkeypatch):
+def test_one_process_without_torchrun_is_untouched_and_bad_environments_are_named(monkeypatch):
     from mrest.train.distributed import init_from_env
 
     for v in ("RANK", "WORLD_SIZE", "LOCAL_RANK"):
@@ -227,6 +227,10 @@ def test_one_process_without_torchrun_is_untouched(monkeypatch):
     from mrest.errors import ConfigError
 
     with pytest.raises(ConfigError, match="RANK=2"):
+        init_from_env("cpu")
+    monkeypatch.setenv("RANK", "1")
+    monkeypatch.delenv("MASTER_ADDR", raising=False)
+    with pytest.raises(ConfigError, match="MASTER_ADDR.*torchrun"):
         init_from_env("cpu")
 
 

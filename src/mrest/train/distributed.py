@@ -138,6 +138,7 @@ class DistContext:
 
 def env_world() -> tuple[int, int, int]:
     """(rank, local rank, world size) from torchrun's environment; (0, 0, 1) outside it."""
+
     def num(name: str, default: int) -> int:
         v = os.environ.get(name)
         try:
@@ -146,7 +147,7 @@ def env_world() -> tuple[int, int, int]:
             raise ConfigError(f"environment variable {name}={v!r} is not an integer") from None
     world = num("WORLD_SIZE", 1)
     rank = num("RANK", 0)
-    local = num("LOCAL_RANK", rank)
+    local = num("LOCAL_RANK", 0)  # a launcher of one process per node may not set it
     if world < 1 or not 0 <= rank < world:
         raise ConfigError(f"RANK={rank} and WORLD_SIZE={world} from the environment do not fit")
     return rank, local, world
@@ -179,6 +180,10 @@ def init_from_env(device: str) -> DistContext:
     if joined:
         backend = str(dist.get_backend())
     else:
+        missing = [v for v in ("MASTER_ADDR", "MASTER_PORT") if not os.environ.get(v)]
+        if missing:
+            raise ConfigError(f"WORLD_SIZE={world} but {' and '.join(missing)} unset: start "
+                              "the processes with torchrun (docs/distributed.md)")
         try:
             minutes = float(os.environ.get(TIMEOUT_ENV) or DEFAULT_TIMEOUT_MIN)
         except ValueError:
