@@ -84,13 +84,14 @@ def main() -> None:
 
     cfg = apply_overrides(preset("cpu"), args.overrides)
     print(json.dumps({
-        "benchmark": "train_distributed", "preset": "cpu", "backend": "gloo (CPU)",
+        "benchmark": "train_distributed", "preset": "cpu",
+        "backend": "nccl (CUDA)" if cfg.train.device.startswith("cuda") else "gloo (CPU)",
         "global_batch_size": cfg.train.batch_size, "cores_shared_out": t,
         "cpu_count": os.cpu_count(), "data": str(args.data or "synthetic MT-Coarse-like"),
         "steps_per_epoch": args.steps, "epochs": 2, "cache_build_s": round(warm_s, 1),
         "arms": {k: {"procs": arms[k][0], "threads_each": arms[k][1],
                      "samples_per_s": [x["samples_per_s"] for x in v],
-                     "median_samples_per_s": med[k],
+                     "median_samples_per_s": round(med[k], 1),
                      "wall_s": [x["wall_s"] for x in v]} for k, v in runs.items()},
         # each process with the same threads (the multi-GPU analogue: one device each)
         "ratio_2proc_vs_1proc": round(med[f"2x{t // 2}"] / med[f"1x{t // 2}"], 2),

@@ -258,11 +258,12 @@ class StepShare:
     """This rank's rows of the step's static-scene batch."""
 
 
-def step_share(ctx: DistContext, indices: Sequence[int], group_of: np.ndarray,
+def step_share(ctx: DistContext, indices: Sequence[int], group_of: np.ndarray | None,
                label_count: Callable[[Sequence[int]], int], scene_batch: int) -> StepShare:
     """This rank's share of one global batch (the whole batch for one process)."""
     if not ctx.active:
         return StepShare(list(indices), 1.0, (0, scene_batch))
+    assert group_of is not None
     parts = split_batch(indices, group_of, ctx.world)
     counts = [label_count(p) if p else 0 for p in parts]
     mine = parts[ctx.rank]
