@@ -34,3 +34,14 @@ def tiny_chunked_run(tiny_trained_run, tmp_path_factory):
     cfg.policy.action_chunk = 4
     root = tmp_path_factory.mktemp("tiny_chunked")
     return train(cfg, data, root / "run", quiet=True).checkpoint, data, clip
+
+
+@pytest.fixture(scope="session")
+def coarse_data(tmp_path_factory):
+    """Three MT-Coarse expert episodes (the real collection path), collected once per session
+    for every test that trains or evaluates on the suite itself."""
+    from mrest.envs.collect import CollectConfig, collect
+
+    data = tmp_path_factory.mktemp("coarse") / "data"
+    collect(CollectConfig(suite="coarse", episodes=3, out=str(data)), progress=False)
+    return data

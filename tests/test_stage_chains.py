@@ -34,15 +34,6 @@ CHAINS = {
 }
 
 
-@pytest.fixture(scope="module")
-def coarse_data(tmp_path_factory):
-    from mrest.envs.collect import CollectConfig, collect
-
-    data = tmp_path_factory.mktemp("chains") / "data"
-    collect(CollectConfig(suite="coarse", episodes=2, out=str(data)), progress=False)
-    return data
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(CHAINS))
 def test_chain_trains_evaluates_and_runs(name, tmp_path, coarse_data):

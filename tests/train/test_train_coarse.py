@@ -10,15 +10,6 @@ import torch
 from mrest.cli import main
 
 
-@pytest.fixture(scope="module")
-def coarse_data(tmp_path_factory):
-    from mrest.envs.collect import CollectConfig, collect
-
-    data = tmp_path_factory.mktemp("coarse") / "data"
-    collect(CollectConfig(suite="coarse", episodes=3, out=str(data)), progress=False)
-    return data
-
-
 @pytest.mark.slow
 def test_train_on_three_coarse_episodes(tmp_path, clip_dir, coarse_data):
     data = coarse_data
