@@ -32,7 +32,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    env = DynamicEnv(preset="cpu")
+    env = DynamicEnv(preset="small")
     streams = list(env.stream_specs.values())
     meta = {"name": "dynamic", **env.suite_metadata()}
     result: dict = {"seed": args.seed, "videos": {}}

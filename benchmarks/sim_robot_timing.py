@@ -85,7 +85,7 @@ def process_cpu_s(pid: int) -> float | None:
 
 
 def sim_delivery(duration_s: float, overrides: dict) -> dict:
-    robot = SimRobot("cpu", SimRobotConfig(max_duration_s=duration_s + 5.0, **overrides))
+    robot = SimRobot("small", SimRobotConfig(max_duration_s=duration_s + 5.0, **overrides))
     arrivals: list[int] = []
     captures: list[int] = []
     clock = WallClock()

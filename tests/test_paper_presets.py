@@ -1,6 +1,6 @@
-"""The ``paper`` suite preset (224 px cameras) and the ``paper`` training preset (the paper's
-architecture) end to end at tiny scale: the suite record the collection writes is what
-training, evaluation and the runtime rebuild the suite from."""
+"""The ``full`` suite preset (224 px cameras, the paper's images) and the ``paper`` training
+preset (the paper's architecture) end to end at tiny scale: the suite record the collection
+writes is what training, evaluation and the runtime rebuild the suite from."""
 
 from __future__ import annotations
 
@@ -17,10 +17,10 @@ def test_paper_presets_collect_train_evaluate_and_run(tmp_path):
 
     clip = save_tiny_clip(tmp_path / "clip", image_size=32, patch_size=8)
     data = tmp_path / "data"
-    assert main(["collect", "--suite", "coarse", "--preset", "paper", "--episodes", "2",
+    assert main(["collect", "--suite", "coarse", "--suite-preset", "full", "--episodes", "2",
                  "--out", str(data), "--no-progress"]) == 0
     suite = json.loads((data / "mrest_dataset.json").read_text())["suite"]
-    assert suite["task_config"]["preset"] == "paper"
+    assert suite["task_config"]["preset"] == "full"
     assert suite["task_config"]["third_person_size"] == [224, 224]
 
     run = tmp_path / "run"

@@ -137,10 +137,11 @@ def test_success_test_is_false_at_reset(env):
         assert not env.is_success()
 
 
-def test_paper_preset_has_224_images():
-    cfg = make_config("paper")
+def test_full_suite_preset_has_224_images():
+    cfg = make_config("full")
     assert cfg.third_person_size == (224, 224) and cfg.wrist_size == (224, 224)
-    with pytest.raises(ValueError):
+    assert make_config("paper") == cfg and make_config("cpu") == make_config("small")  # old
+    with pytest.raises(ValueError, match="unknown suite preset 'nope'; choose from small, full"):
         make_config("nope")
     with pytest.raises(ValueError):
         CoarseEnv(task="fly")

@@ -335,6 +335,24 @@ class MultiRateEnv(gym.Env):
         }
 
 
+SUITE_PRESETS = ("small", "full")
+"""Names of the suites' presets (camera sizes, drawing detail): ``small`` (96 / 64 px cameras,
+low-poly drawing: what 2 cores render fast) and ``full`` (224 px cameras and detailed meshes,
+the paper's images). Distinct from the training presets ``cpu`` / ``paper``
+(``mrest.configs.preset``), which size the networks."""
+
+SUITE_PRESET_ALIASES = {"cpu": "small", "paper": "full"}
+"""Earlier names of the suite presets (datasets recorded before the rename carry them)."""
+
+
+def suite_preset(name: str) -> str:
+    """The suite preset ``name`` means (its earlier names accepted); ValueError if unknown."""
+    name = SUITE_PRESET_ALIASES.get(name, name)
+    if name not in SUITE_PRESETS:
+        raise ValueError(f"unknown suite preset {name!r}; choose from {', '.join(SUITE_PRESETS)}")
+    return name
+
+
 def action_stream_spec(dim: int, control_hz: float) -> StreamSpec:
     """The ``action`` stream (recorded at the control rate, ``t_ns = tau_k``)."""
     return StreamSpec("action", StreamKind.ACTION, (dim,), "float32", control_hz)

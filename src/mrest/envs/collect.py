@@ -76,7 +76,7 @@ class CollectConfig:
     max_attempts_factor: float = 3.0
     """Give up after ``episodes * factor + 10`` attempts (a broken expert must not loop)."""
     env_kwargs: dict[str, Any] = field(default_factory=dict)
-    """Extra constructor kwargs of the suite's env (e.g. ``{"preset": "paper"}``)."""
+    """Extra constructor kwargs of the suite's env (e.g. ``{"preset": "full"}``)."""
     action_noise: float = 0.0
     """DART-style noise injection: the executed motion is the expert's plus Gaussian noise of
     this std (as a fraction of the action bound per axis); the *recorded* action stays the

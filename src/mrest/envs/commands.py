@@ -25,7 +25,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="train | heldout-visual | heldout-geometry (default: train)")
     p.add_argument("--workers", type=int, default=1, help="parallel processes (default: 1)")
     p.add_argument("--seed", type=int, default=0, help="base seed (default: 0)")
-    p.add_argument("--preset", default=None, help="suite preset, e.g. cpu or paper")
+    p.add_argument("--suite-preset", "--preset", dest="preset", default=None,
+                   help="suite preset: small (96/64 px cameras, low-poly drawing; the default) "
+                        "or full (224 px cameras, detailed meshes); distinct from the training "
+                        "presets cpu/paper (cpu and paper are accepted here as their old names)")
     p.add_argument("--keep-failures", action="store_true",
                    help="also write episodes in which the expert failed")
     p.add_argument("--action-noise", type=float, default=0.0, metavar="STD",

@@ -3,8 +3,8 @@
 Streams (names are a fixed contract; see :mod:`mrest.envs.base` for the observation layout):
 
 =====================  ==========  ======================================================
-``third_person_rgb``   (H, W, 3)   uint8 static camera, 30 Hz (cpu preset 96x96)
-``wrist_rgb``          (h, w, 3)   uint8 camera on the hand, 30 Hz (cpu preset 64x64)
+``third_person_rgb``   (H, W, 3)   uint8 static camera, 30 Hz (small preset 96x96)
+``wrist_rgb``          (h, w, 3)   uint8 camera on the hand, 30 Hz (small preset 64x64)
 ``force_torque``       (6,)        float32 wrist wrench [Fx Fy Fz N, Tx Ty Tz Nm] in the sensor
                                    frame, hand weight compensated (about 0 in free space), 250 Hz
 ``proprio``            (7,)        float32 [TCP x, y, z (m, robot base frame), gripper width
@@ -25,8 +25,9 @@ bin's or the plate's side of the table, >= 8 cm); instructions from templates in
 
 Ids: ``mrest/Coarse-v0`` (all tasks), ``mrest/CoarsePickPlace-v0``, ``mrest/CoarsePickUp-v0``,
 ``mrest/CoarsePush-v0``;
-kwargs: ``preset`` (``"cpu"`` / ``"paper"``), ``split``, ``task`` (one task) or ``tasks``,
-``render_mode``, a full ``config``, or any :class:`CoarseConfig` field as an override.
+kwargs: ``preset`` (suite preset ``"small"`` / ``"full"``), ``split``, ``task`` (one task) or
+``tasks``, ``render_mode``, a full ``config``, or any :class:`CoarseConfig` field as an
+override.
 """
 
 from __future__ import annotations
@@ -85,7 +86,7 @@ class CoarseEnv(MultiRateEnv):
     default_env_id = "mrest/Coarse-v0"
     config_type = CoarseConfig
 
-    def __init__(self, preset: str = "cpu", split: str | None = None,
+    def __init__(self, preset: str = "small", split: str | None = None,
                  tasks: tuple[str, ...] | None = None, task: str | None = None,
                  render_mode: str | None = None, config: CoarseConfig | None = None,
                  **overrides: Any):

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+from mrest.envs.base import suite_preset
 from mrest.envs.objects import SPLITS
 from mrest.envs.robot.osc import OSCConfig
 from mrest.envs.suites.coarse_tasks import TASKS
@@ -18,8 +19,9 @@ from mrest.envs.suites.coarse_tasks import TASKS
 class CoarseConfig:
     """Everything that configures MT-Coarse (rates, resolutions, limits, task mix)."""
 
-    preset: str = "cpu"
-    """Name of the preset this config came from (informational)."""
+    preset: str = "small"
+    """Name of the suite preset this config came from (informational;
+    ``mrest.envs.base.SUITE_PRESETS``)."""
     third_person_size: tuple[int, int] = (96, 96)
     """(H, W) of the third-person camera."""
     wrist_size: tuple[int, int] = (64, 64)
@@ -73,13 +75,13 @@ class CoarseConfig:
 
 
 PRESETS: dict[str, CoarseConfig] = {
-    "cpu": CoarseConfig(),
-    "paper": CoarseConfig(preset="paper", third_person_size=(224, 224), wrist_size=(224, 224),
-                          robot_visual="mesh", low_poly=False),
+    "small": CoarseConfig(),
+    "full": CoarseConfig(preset="full", third_person_size=(224, 224), wrist_size=(224, 224),
+                         robot_visual="mesh", low_poly=False),
 }
+"""MT-Coarse's suite presets (``mrest.envs.base.SUITE_PRESETS``; ``cpu`` / ``paper`` are
+their earlier names)."""
 
 
-def make_config(preset: str = "cpu", **overrides: Any) -> CoarseConfig:
-    if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")
-    return replace(PRESETS[preset], **overrides)
+def make_config(preset: str = "small", **overrides: Any) -> CoarseConfig:
+    return replace(PRESETS[suite_preset(preset)], **overrides)

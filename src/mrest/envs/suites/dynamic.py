@@ -30,7 +30,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from mrest.envs.base import MultiRateEnv, action_stream_spec
+from mrest.envs.base import MultiRateEnv, action_stream_spec, suite_preset
 from mrest.envs.experts.dynamic_eval import DynamicEnvExpert
 from mrest.envs.robot.ballbot_task import (
     COLOURS,
@@ -69,8 +69,9 @@ ACTION_LAYOUT: tuple[tuple[str, int], ...] = (
 task-space controller turn it into ball torques and arm forces at every physics step."""
 ACTION_DIM = sum(w for _, w in ACTION_LAYOUT)
 
-PRESETS: dict[str, tuple[int, int]] = {"cpu": (96, 96), "paper": (224, 224)}
-"""Camera image size (H, W) of both cameras per preset."""
+PRESETS: dict[str, tuple[int, int]] = {"small": (96, 96), "full": (224, 224)}
+"""Camera image size (H, W) of both cameras per suite preset (``mrest.envs.base.SUITE_PRESETS``;
+``cpu`` / ``paper`` are their earlier names)."""
 
 SPLIT_COLOURS: dict[str, tuple[str, ...]] = {
     "train": ("red", "blue"),
@@ -128,11 +129,10 @@ class DynamicEnv(MultiRateEnv):
     suite_version = "1"
     config_type = DynamicEnvConfig
 
-    def __init__(self, preset: str = "cpu", task: str = TASKS[0], split: str = "train",
+    def __init__(self, preset: str = "small", task: str = TASKS[0], split: str = "train",
                  render_mode: str | None = None, image_size: tuple[int, int] | None = None,
                  episode_s: float | None = None, config: DynamicEnvConfig | None = None):
-        if preset not in PRESETS:
-            raise ValueError(f"unknown preset {preset!r}; choose from {sorted(PRESETS)}")
+        preset = suite_preset(preset)
         if task not in TASKS:
             raise ValueError(f"unknown MT-Dynamic task {task!r}; tasks: {', '.join(TASKS)}")
         if split not in SPLIT_COLOURS:

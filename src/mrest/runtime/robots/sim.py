@@ -100,7 +100,7 @@ class DelayStats:
 class SimRobot(Robot):
     """MT-Coarse in real time in a child process (see module docstring)."""
 
-    def __init__(self, preset: str = "cpu", config: SimRobotConfig | None = None):
+    def __init__(self, preset: str = "small", config: SimRobotConfig | None = None):
         from mrest.envs.suites import config_from_record
         from mrest.envs.suites.coarse import make_config, sensor_specs
 
@@ -143,7 +143,7 @@ class SimRobot(Robot):
             spec = getattr(policy, "streams", {}).get(name)
             if spec is not None:
                 overrides[key] = tuple(spec.shape[:2])
-        return cls(str(task.get("preset", "cpu")),
+        return cls(str(task.get("preset", "small")),
                    SimRobotConfig(seed=seed, record=task or None, env_overrides=overrides,
                                   **kw))
 
