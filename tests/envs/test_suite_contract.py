@@ -12,7 +12,9 @@ import mrest.envs  # noqa: F401  (registers ids, sets MUJOCO_GL)
 from mrest.envs.suites import SUITES
 from mrest.streams import StageSpec, validate_stages
 
-SUITE_NAMES = sorted(SUITES)
+# every suite a user can gym.make; test modules register stand-in suites without Gymnasium ids
+# (tests/eval/reach_env.py), and whether they are registered yet depends on collection order
+SUITE_NAMES = sorted(name for name, info in SUITES.items() if info.env_ids)
 SIM_SECONDS = 1.0
 
 
