@@ -178,6 +178,9 @@ class MResTPolicy(nn.Module):
         self.streams = dict(streams)
         self.finetune_vlm = bool(finetune_vlm)
         self.roles = roles = stage_roles(self.stages, self.streams, vlm_stream)
+        self._upstream: dict[str, str | None] = {
+            s.name: (s.upstream[0] if s.upstream else None) for s in self.stages}
+        """stage -> the one stage it reads (linear chain; None for the first)."""
         self.tp_stream, self.wrist_stream = roles.vlm_stream, roles.wrist_stream
         self.vlm_stage, self.wrist_stage = roles.vlm_stage, roles.wrist_stage
         self.fusion_stage, self.head_stage = roles.fusion_stage, roles.head_stage
@@ -502,19 +505,15 @@ class MResTPolicy(nn.Module):
         VLM's) -> (B, 2 + K, W); the last stage -> (B, A) env action (or (B, H, A), the next
         H actions, with ``action_chunk`` H > 1). A stage holding several roles runs them in
         that order."""
-        up = self._upstream.get(stage)
         if stage not in self._upstream:
             raise KeyError(f"unknown stage {stage!r}; stages: {[s.name for s in self.stages]}")
+        up = self._upstream[stage]
         parts = self._run_stage(stage, inputs,
                                 None if up is None else inputs.upstream.get(up),
                                 None if up is None else inputs.upstream_missing.get(up))
         if stage == self.head_stage:
             return self.to_action(parts["raw"], inputs)
         return parts["output"]
-
-    @property
-    def _upstream(self) -> dict[str, str | None]:
-        return {s.name: (s.upstream[0] if s.upstream else None) for s in self.stages}
 
     def _run_stage(self, stage: str, inputs: StageInputs, up: torch.Tensor | None,
                    up_missing: torch.Tensor | None, features: torch.Tensor | None = None
