@@ -11,6 +11,7 @@ Every module in this package that defines a module-level ``SUITE = SuiteInfo(...
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import pkgutil
 from collections.abc import Callable
@@ -101,15 +102,12 @@ def make_env_from_record(suite: str, task_config: dict[str, Any] | None, **kwarg
     rates, appearance, limits) from ``task_config``, with ``kwargs`` (``split``, ``task``, ...)
     on top. Without a record the suite's defaults are used."""
     if task_config:
-        import dataclasses
-
         config = config_from_record(suite, task_config)
-        fields = {f.name for f in dataclasses.fields(config)}
-        # config fields among the kwargs (e.g. blank_cameras) go onto the recorded config
-        config = dataclasses.replace(config, **{k: v for k, v in kwargs.items()
-                                                if k in fields and k not in ("split", "tasks")})
-        kwargs = {"config": config, **{k: v for k, v in kwargs.items()
-                                       if k not in fields or k in ("split", "tasks")}}
+        # config fields among the kwargs (e.g. blank_cameras) go onto the recorded config; the
+        # split and the tasks stay constructor arguments, which every suite env applies
+        onto = {f.name for f in dataclasses.fields(config)} - {"split", "tasks"}
+        config = dataclasses.replace(config, **{k: v for k, v in kwargs.items() if k in onto})
+        kwargs = {"config": config, **{k: v for k, v in kwargs.items() if k not in onto}}
     return make_env(suite, **kwargs)
 
 
