@@ -245,7 +245,8 @@ class TrainConfig:
     device: str = "cpu"
     """Torch device ("cpu", "cuda")."""
     num_threads: int | None = None
-    """torch intra-op threads; None = torch default."""
+    """torch intra-op threads; None = torch default; 0 = as many as idle cores by the load
+    average, re-checked every 30 s while training (mrest.train.threads)."""
     ckpt_every_epochs: int = 1
     """Write a checkpoint (and resume state) every this many epochs."""
     log_every_steps: int = 20
@@ -326,13 +327,14 @@ def preset(name: str) -> Config:
             # erases the colour that names the target; 0.02 + no grayscale measured 38.0 % vs
             # 27.3 % on the same demos and validation episodes (docs/benchmarks.md)
             augment=AugmentConfig(third_person_offsets=5, hue=(0.0, 0.02), grayscale_p=0.0),
-            # one intra-op thread: on a busy 2-core box two threads ran ~14x slower (spinning
-            # OpenMP workers), and at these sizes a second thread gains little when idle
+            # intra-op threads by idle cores: a second thread trains 1.45x faster when its core
+            # is idle and runs several times slower (spinning OpenMP workers) when another job
+            # holds it, so the count follows the load (mrest.train.threads)
             # keypoint tokens + their auxiliary loss: with a few hundred demonstrations the
             # paper's architecture never learned to find the named object
             # (docs/benchmarks-history.md)
             train=TrainConfig(epochs=8, batch_size=64, lr=1e-3, warmup_epochs=1.0,
-                              steps_per_epoch=None, log_every_steps=20, num_threads=1,
+                              steps_per_epoch=None, log_every_steps=20, num_threads=0,
                               keypoint_loss_weight=1.0, keypoint_scenes=3000),
             # the baselines at the sizes of MResT's cpu wrist network; RT-1's conv net without
             # the stem pool so a 64 px frame still gives TokenLearner an 8 x 8 grid
@@ -512,7 +514,7 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
     "train.keypoint_scenes": (0, math.inf, True),
     "train.keypoint_scene_batch": (1, math.inf, True),
     "train.seed": (0, 2**32 - 1, True),
-    "train.num_threads": (1, math.inf, True),
+    "train.num_threads": (0, math.inf, True),
     "train.ckpt_every_epochs": (1, math.inf, True),
     "train.log_every_steps": (1, math.inf, True),
     "bcz.image_size": (1, math.inf, True),

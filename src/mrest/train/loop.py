@@ -32,6 +32,7 @@ from mrest.train.distributed import DistContext, global_loss, init_from_env, ite
 from mrest.train.feature_cache import FeatureCache
 from mrest.train.keypoint_scenes import KeypointScenes, build_keypoint_scenes
 from mrest.train.optim import make_optimizer, make_scheduler
+from mrest.train.threads import AdaptiveThreads
 
 if TYPE_CHECKING:
     from mrest.models.factory import Policy
@@ -225,7 +226,10 @@ def _train(cfg: Config, data: str | Path, out: str | Path, ctx: DistContext, res
     quiet = quiet or not ctx.is_main
     if resume and ctx.is_main and _has_ckpt(Path(out) / "checkpoint"):
         check_resume(Path(out), cfg, data)
-    if t.num_threads:
+    threads = AdaptiveThreads() if t.num_threads == 0 else None
+    if threads is not None:
+        threads.update()
+    elif t.num_threads:
         torch.set_num_threads(t.num_threads)
     ds, policy, vlm_build, tdata = setup(cfg, data, quiet)
     out = ctx.main_first(lambda: mark_if_new(out, "train"))
@@ -275,6 +279,8 @@ def _train(cfg: Config, data: str | Path, out: str | Path, ctx: DistContext, res
                                           steps_per_epoch)
             ep_losses, t0, n_samples = [], time.perf_counter(), 0
             for idx in batches:
+                if threads is not None:
+                    threads.update()
                 share = step_share(ctx, idx, group_of, tdata.label_count,
                                    t.keypoint_scene_batch)
                 batch = tdata.make_batch(share.indices, cache)
@@ -323,6 +329,8 @@ def _train(cfg: Config, data: str | Path, out: str | Path, ctx: DistContext, res
     if ctx.is_main and not _has_ckpt(ckpt_dir):  # zero epochs: still leave a loadable policy
         _save(ckpt_dir, policy, cfg, vlm_build, ds, start_epoch, step, history, opt, sched)
     epochs_done = history[-1]["epoch"] if history else start_epoch
+    if threads is not None:
+        _log(f"intra-op threads by idle cores (train.num_threads=0): {threads.changes}", quiet)
     _log(f"checkpoint {ckpt_dir} (epoch {epochs_done}, loss {last_loss:.4f})", quiet)
     return TrainResult(out=out, checkpoint=ckpt_dir, epochs_done=int(epochs_done), steps=step,
                        last_loss=last_loss, samples_per_s=rate, history=history,
