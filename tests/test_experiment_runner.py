@@ -118,6 +118,8 @@ def test_the_file_is_checked_entry_by_entry(tmp_path):
         (good.replace('"heldout-visual"]', '"heldout-colour"]'), "no split"),
         (good.replace("[eval]", "[eval]\nrepeats = 3"), "unknown keys"),
         (good.replace("collect = { episodes = 2, seed = 0 }", ""), "either data"),
+        (good.replace("seed = 0 }", "seed = 0, burst_rate = -1 }"), "burst_rate"),
+        (good.replace("seed = 0 }", "seed = 0, burst_distance = true }"), "burst_distance"),
     ]:
         f = tmp_path / "bad.toml"
         f.write_text(bad)
@@ -131,7 +133,11 @@ def test_the_paper_grid_parses():
     spec = load_spec(REPO / "experiments" / "paper.toml")
     kinds = {v.kind for v in spec.variants}
     assert kinds == {"mrest", "bcz", "rt1"}
-    assert {s.name for s in spec.suites} == {"coarse", "dynamic"}
+    assert {s.name for s in spec.suites} == {"coarse", "precise", "dynamic"}
+    # the quickstart's demonstrations: perturbation bursts on the suites whose experts allow them
+    assert spec.suite("coarse").collect.burst_rate == 2.0
+    assert spec.suite("precise").collect.burst_distance == 0.02
+    assert spec.variant("MResT").paper["precise"] == 55.0
     ablations = {v.ablation for v in spec.variants} - {None}
     from mrest.experiments.ablations import ABLATIONS
 
@@ -140,7 +146,20 @@ def test_the_paper_grid_parses():
         assert any(table in v.tables for v in spec.variants)
 
 
-@pytest.mark.parametrize("suite", ["coarse", "dynamic"])
+def test_bursts_enter_the_data_key_only_when_on():
+    from dataclasses import asdict
+
+    from mrest.experiments.data import _identity
+    from mrest.experiments.spec import CollectSpec
+
+    plain = {"suite": "coarse", **asdict(CollectSpec(episodes=4, workers=2))}
+    assert _identity(plain) == {"suite": "coarse", "episodes": 4, "seed": 0,
+                                "suite_preset": None, "action_noise": 0.0}  # as before bursts
+    bursts = {"suite": "coarse", **asdict(CollectSpec(episodes=4, burst_rate=2.0))}
+    assert _identity(bursts)["burst_rate"] == 2.0 and "burst_distance" in _identity(bursts)
+
+
+@pytest.mark.parametrize("suite", ["coarse", "precise", "dynamic"])
 def test_ablations_resolve_by_role_on_every_suite(suite):
     from mrest.envs.suites import default_stages
     from mrest.experiments.ablations import ABLATIONS, ablation_overrides

@@ -37,6 +37,16 @@ def dataset_record(path: Path, suite: str) -> dict[str, Any]:
             "bytes": directory_bytes(Path(path))}
 
 
+def _identity(spec: dict[str, Any]) -> dict[str, Any]:
+    """What the demonstrations depend on: not the worker count, and no burst fields when there
+    are no bursts (so caches made before bursts existed keep their keys)."""
+    out = {k: v for k, v in spec.items() if k != "workers"}
+    if not out.get("burst_rate"):
+        out.pop("burst_rate", None)
+        out.pop("burst_distance", None)
+    return out
+
+
 def prepare_data(suite: SuiteSpec, cache: Path, log=print) -> dict[str, Any]:
     """The suite's dataset record (:func:`dataset_record`), collecting it first if needed."""
     if suite.data is not None:
@@ -45,7 +55,7 @@ def prepare_data(suite: SuiteSpec, cache: Path, log=print) -> dict[str, Any]:
         return {**dataset_record(Path(suite.data), suite.name), "collected": False}
     assert suite.collect is not None
     spec = {"suite": suite.name, **asdict(suite.collect)}
-    key = canonical_sha({k: v for k, v in spec.items() if k != "workers"})
+    key = canonical_sha(_identity(spec))
     path = Path(cache) / f"{suite.name}-{key}"
     record_file = path.with_name(path.name + ".json")
     done = read_json(record_file)
@@ -57,7 +67,7 @@ def prepare_data(suite: SuiteSpec, cache: Path, log=print) -> dict[str, Any]:
     have = dataset_record(path, suite.name)["episodes"] if path.is_dir() else 0
     want = suite.collect.episodes
     if have < want:
-        from mrest.envs.collect import CollectConfig, collect
+        from mrest.envs.collect import BurstConfig, CollectConfig, collect
 
         log(f"data {suite.name}: collecting {want - have} expert episodes into {path}"
             + (f" (appending to {have})" if have else ""))
@@ -66,7 +76,10 @@ def prepare_data(suite: SuiteSpec, cache: Path, log=print) -> dict[str, Any]:
                               workers=c.workers, seed=c.seed,
                               env_kwargs={} if c.suite_preset is None
                               else {"preset": c.suite_preset},
-                              action_noise=c.action_noise), progress=False)
+                              action_noise=c.action_noise,
+                              bursts=BurstConfig(rate_hz=c.burst_rate,
+                                                 distance_m=c.burst_distance)),
+                progress=False)
     rec = dataset_record(path, suite.name)
     if rec["episodes"] < want:
         raise ExperimentError(f"data {suite.name}: the expert wrote {rec['episodes']} of "

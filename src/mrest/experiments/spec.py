@@ -19,7 +19,8 @@
     [suites.coarse]               # one table per suite; either an existing dataset ...
     data = "data/coarse"
     [suites.dynamic]              # ... or demonstrations collected once into the cache
-    collect = { episodes = 450, seed = 0, workers = 2 }   # + suite_preset, action_noise
+    collect = { episodes = 450, seed = 0, workers = 2 }   # + suite_preset, action_noise,
+                                  # burst_rate, burst_distance
     sets = ["policy.action_chunk=16"]                     # overrides for this suite only
 
     [[variants]]
@@ -36,6 +37,7 @@ Parsing checks every name and value and raises :class:`ExperimentError` naming t
 
 from __future__ import annotations
 
+import math
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -69,6 +71,11 @@ class CollectSpec:
     """The suite's preset (``small``, ``full``; None = the suite's default)."""
     action_noise: float = 0.0
     """DART noise of the executed action (fraction of the action bound)."""
+    burst_rate: float = 0.0
+    """Perturbation bursts per second of perturbable time (``mrest collect --burst-rate``;
+    0 = none; the quickstart collects with 2)."""
+    burst_distance: float = 0.015
+    """How far a burst moves the commanded target, m (``--burst-distance``)."""
 
 
 @dataclass(frozen=True)
@@ -211,15 +218,19 @@ def _suite(name: str, d: Any, where: str) -> SuiteSpec:
     collect = None
     if "collect" in d:
         c = _dict(d["collect"], f"{where} collect")
-        _only(c, {"episodes", "seed", "workers", "suite_preset", "action_noise"},
-              f"{where} collect")
+        _only(c, {"episodes", "seed", "workers", "suite_preset", "action_noise", "burst_rate",
+                  "burst_distance"}, f"{where} collect")
         if "episodes" not in c:
             raise ExperimentError(f"{where} collect: episodes is required")
         collect = CollectSpec(episodes=_int(c["episodes"], f"{where} episodes", 1),
                               seed=_int(c.get("seed", 0), f"{where} seed", 0),
                               workers=_int(c.get("workers", 1), f"{where} workers", 1),
                               suite_preset=c.get("suite_preset"),
-                              action_noise=float(c.get("action_noise", 0.0)))
+                              action_noise=float(c.get("action_noise", 0.0)),
+                              burst_rate=_nonneg(c.get("burst_rate", 0.0),
+                                                 f"{where} burst_rate"),
+                              burst_distance=_nonneg(c.get("burst_distance", 0.015),
+                                                     f"{where} burst_distance"))
     return SuiteSpec(name=_name(name, where), data=d.get("data"), collect=collect,
                      sets=_sets(d.get("sets", []), f"{where} sets"))
 
@@ -337,6 +348,12 @@ def _int(v: Any, where: str, low: int | None = None) -> int:
         raise ExperimentError(f"{where}: expected an integer{'' if low is None else f' >= {low}'}"
                               f", got {v!r}")
     return v
+
+
+def _nonneg(v: Any, where: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+        raise ExperimentError(f"{where}: expected a finite number >= 0, got {v!r}")
+    return float(v)
 
 
 def _sets(v: Any, where: str) -> tuple[str, ...]:
