@@ -21,7 +21,6 @@ not, since a failed rollout's states are the ones worth labelling.
 from __future__ import annotations
 
 import collections
-import multiprocessing as mp
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from mrest.distributed.local_backend import run_ordered_local
 from mrest.envs.collect import EpisodeRecord
 
 
@@ -158,17 +158,8 @@ def _records(cfg: DaggerConfig, suite: str, record: dict[str, Any] | None, first
     attempts = [(i, episode_seed(cfg.seed, i)) for i in range(first, first + cfg.episodes)]
     init_args = (str(cfg.checkpoint), suite, record, cfg.split, cfg.expert_share,
                  cfg.max_steps)
-    if cfg.workers <= 1:
-        _worker_init(*init_args)
-        try:
-            for a in attempts:
-                yield _worker_run(a)
-        finally:
-            _worker_close()
-        return
-    ctx = mp.get_context("spawn")  # fresh GL contexts; no forked MuJoCo/OpenGL state
-    with ctx.Pool(cfg.workers, _worker_init, init_args) as pool:
-        yield from pool.imap(_worker_run, attempts)
+    yield from run_ordered_local(_worker_run, attempts, workers=cfg.workers,
+                                 init=_worker_init, init_args=init_args, close=_worker_close)
 
 
 def collect_dagger(cfg: DaggerConfig, progress: bool = True) -> dict[str, Any]:
@@ -179,7 +170,7 @@ def collect_dagger(cfg: DaggerConfig, progress: bool = True) -> dict[str, Any]:
     from mrest.data import layout
     from mrest.data.errors import DatasetError
     from mrest.data.store import Dataset, DatasetWriter
-    from mrest.envs.collect import _next_attempt, _write
+    from mrest.envs.collect import next_attempt, write_episode
 
     if not (Path(cfg.out) / layout.META_FILE).is_file():
         raise DatasetError("DAgger appends to an existing dataset of the policy's suite (make "
@@ -193,14 +184,14 @@ def collect_dagger(cfg: DaggerConfig, progress: bool = True) -> dict[str, Any]:
                            f"records {suite!r}", path=cfg.out)
     written = successes = 0
     with DatasetWriter.open_append(Path(cfg.out), list(ds.streams.values())) as writer:
-        first = _next_attempt(writer, cfg.seed)
+        first = next_attempt(writer, cfg.seed)
         bar = tqdm(total=cfg.episodes, unit="ep", desc="dagger", disable=not progress,
                    dynamic_ncols=True)
         records = _records(cfg, suite, record, first)
         try:
             for rec in records:
                 rec.meta["dagger"]["checkpoint_sha256"] = identity.weights_sha256
-                _write(writer, rec, cfg.seed)
+                write_episode(writer, rec, cfg.seed)
                 written += 1
                 successes += rec.success
                 bar.update(1)

@@ -20,7 +20,6 @@ the control tick times ``tau_k`` (the action applied from ``tau_k``).
 from __future__ import annotations
 
 import collections
-import multiprocessing as mp
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -254,27 +253,20 @@ def _attempt_results(cfg: CollectConfig, first_attempt: int, max_attempts: int,
                                init_args=init_args, close=_worker_close,
                                address=cfg.ray_address)
         return
-    if cfg.workers <= 1:
-        _worker_init(cfg.suite, cfg.split, cfg.env_kwargs, record, False, cfg.action_noise,
-                     cfg.bursts)
-        try:
-            for a in attempts:
-                yield _worker_run(a)
-        finally:
-            _worker_close()
-        return
-    ctx = mp.get_context("spawn")  # fresh GL contexts; no forked MuJoCo/OpenGL state
-    with ctx.Pool(cfg.workers, _worker_init, init_args) as pool:
-        pending: collections.deque = collections.deque()
-        for a in attempts:
-            pending.append(pool.apply_async(_worker_run, (a,)))
-            if len(pending) >= 2 * cfg.workers:
-                yield pending.popleft().get()
-        while pending:
-            yield pending.popleft().get()
+    from mrest.distributed.local_backend import run_ordered_local
+
+    # a serial run renders in this process with torch's threads left alone; pool workers
+    # keep to one thread each
+    serial = (cfg.suite, cfg.split, cfg.env_kwargs, record, False, cfg.action_noise,
+              cfg.bursts)
+    yield from run_ordered_local(_worker_run, attempts, workers=cfg.workers, init=_worker_init,
+                                 init_args=init_args, close=_worker_close,
+                                 serial_init_args=serial)
 
 
-def _next_attempt(writer: Any, base_seed: int) -> int:
+def next_attempt(writer: Any, base_seed: int) -> int:
+    """The first attempt number not yet in ``writer``'s dataset for ``base_seed`` (appending
+    continues the attempt sequence, so new episodes get new seeds)."""
     from mrest.data.store import Dataset
 
     if writer.num_episodes == 0:
@@ -303,7 +295,7 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
     max_attempts = int(cfg.episodes * cfg.max_attempts_factor) + 10
     written, attempts, successes = 0, 0, 0
     with DatasetWriter.open_or_create(Path(cfg.out), streams, suite_meta) as writer:
-        first = _next_attempt(writer, cfg.seed)
+        first = next_attempt(writer, cfg.seed)
         bar = _progress(cfg.episodes, progress)
         results = _attempt_results(cfg, first, max_attempts, record)
         committed: set[int] = set()  # attempts written: each at most once, whoever ran it
@@ -314,7 +306,7 @@ def collect(cfg: CollectConfig, progress: bool = True) -> dict[str, Any]:
                 attempts += 1
                 successes += rec.success
                 if rec.success or cfg.keep_failures:
-                    _write(writer, rec, cfg.seed)
+                    write_episode(writer, rec, cfg.seed)
                     committed.add(rec.attempt)
                     written += 1
                     bar.update(1)
@@ -342,7 +334,8 @@ def _recorded_task_config(cfg: CollectConfig) -> dict[str, Any] | None:
     return dict(suite.get("task_config") or {}) or None
 
 
-def _write(writer: Any, rec: EpisodeRecord, base_seed: int) -> None:
+def write_episode(writer: Any, rec: EpisodeRecord, base_seed: int) -> None:
+    """Commit one recorded episode to ``writer``, tagged with the collection's base seed."""
     with writer.episode(rec.instruction, rec.split, rec.task,
                         {**rec.meta, "base_seed": int(base_seed)}) as ep:
         for name, t in rec.times.items():
