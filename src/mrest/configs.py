@@ -208,12 +208,13 @@ class TrainConfig:
     update, with the optimiser step about 2x faster on the cpu preset's ~180 small tensors;
     float32 rounding differs at the last bit, so runs with True and False are not
     bit-identical."""
-    preload_images_mib: int = 1024
+    preload_images_mib: int | None = None
     """Hold the image streams a batch reads (wrist camera; also third-person without the
     feature cache) of the training episodes in RAM, as stored (uint8), when together they fit
     this many MiB; else they are read through the store's chunk cache. Small at the cpu
-    preset's sizes: a 64 px wrist frame is 12 KiB (MT-Coarse: ~65 frames an episode, so 450
-    episodes ~ 340 MiB), a 96 px third-person frame 27 KiB. 0 = never."""
+    preset's sizes: a 64 px wrist frame is 12 KiB (MT-Coarse: ~80 frames an episode, so 900
+    episodes ~ 0.9 GiB), a 96 px third-person frame 27 KiB. None = a third of the memory
+    available when training starts (loading needs twice the size for a moment); 0 = never."""
     steps_per_epoch: int | None = None
     """Steps per epoch; None = one pass over all control ticks."""
     rate_grouped: bool = True

@@ -79,3 +79,25 @@ def test_ram_stream_take_matches_per_episode_reads():
             want = np.zeros((2, 3), np.float32) if i < 0 else parts[k][i]
             assert np.array_equal(got[b, w], want)
     assert not ram.take(np.array([4]), np.array([[-1]])).any()
+
+
+def test_the_automatic_image_cap_is_a_third_of_available_memory(monkeypatch):
+    from mrest.configs import apply_overrides, preset
+    from mrest.train import loop
+
+    class Held:
+        def __init__(self):
+            self.caps = []
+
+        def preload_images(self, streams, cap):
+            self.caps.append(cap)
+            return True
+
+    monkeypatch.setattr(loop, "available_memory_bytes", lambda: 9 * 2**30)
+    monkeypatch.setattr(loop, "image_streams", lambda policy, cache: ["wrist_rgb"])
+    for sets, want in (([], 3 * 2**30), (["train.preload_images_mib=100"], 100 * 2**20),
+                       (["train.preload_images_mib=0"], None)):
+        held = Held()
+        loop.preload_images(apply_overrides(preset("cpu"), sets), None, held, None)
+        assert held.caps == ([] if want is None else [want])
+    assert loop.available_memory_bytes() > 0

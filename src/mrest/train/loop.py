@@ -135,17 +135,32 @@ def open_cache(cfg: Config, out: Path, ds: Dataset, policy: Policy, tdata: Train
     return cache
 
 
+def available_memory_bytes() -> int:
+    """Memory available to a new allocation without swapping (``MemAvailable`` of
+    ``/proc/meminfo``); 3 GiB where that cannot be read (so the automatic cap is 1 GiB)."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return 3 * 2**30
+
+
 def preload_images(cfg: Config, policy: Policy, tdata: TrainData,
                    cache: FeatureCache | None, quiet: bool = True) -> list[str]:
     """Hold the image streams batches will read in RAM when they fit the configured cap."""
     streams = image_streams(policy, cache)
-    cap = cfg.train.preload_images_mib * 2**20
+    mib = cfg.train.preload_images_mib
+    cap = available_memory_bytes() // 3 if mib is None else mib * 2**20
     if cap <= 0:
         return []
     t0 = time.perf_counter()
     if not tdata.preload_images(streams, cap):
-        _log(f"images {streams} exceed train.preload_images_mib={cfg.train.preload_images_mib}:"
-             " read through the store's chunk cache", quiet)
+        what = (f"a third of the available memory ({cap / 2**20:.0f} MiB)" if mib is None
+                else f"train.preload_images_mib={mib}")
+        _log(f"images {streams} exceed {what}: read through the store's chunk cache", quiet)
         return []
     _log(f"images {streams} held in RAM ({time.perf_counter() - t0:.1f}s)", quiet)
     return streams
