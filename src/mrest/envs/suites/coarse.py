@@ -32,16 +32,13 @@ override.
 
 from __future__ import annotations
 
-from dataclasses import asdict, replace
+from dataclasses import replace
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
-from mrest.envs.base import MultiRateEnv, action_stream_spec
 from mrest.envs.objects import SPLITS
 from mrest.envs.suites.coarse_config import CoarseConfig, make_config
-from mrest.envs.suites.coarse_sim import PROPRIO_DIM
 from mrest.envs.suites.coarse_tasks import (
     PICK_UP_HEIGHT,
     TASKS,
@@ -50,10 +47,8 @@ from mrest.envs.suites.coarse_tasks import (
     pushed_enough,
     sample_episode,
 )
-from mrest.streams import StageSpec, StreamKind, StreamSpec, TargetLead
-
-TARGET_MOVED_M = 0.005
-"""Displacement (m) of the named object from its start that counts as moved."""
+from mrest.envs.suites.franka_table import FrankaTableEnv, franka_sensor_specs
+from mrest.streams import StageSpec, StreamSpec
 
 
 def default_stages() -> tuple[StageSpec, ...]:
@@ -66,19 +61,10 @@ def default_stages() -> tuple[StageSpec, ...]:
 
 
 def sensor_specs(cfg: CoarseConfig) -> dict[str, StreamSpec]:
-    return {
-        "third_person_rgb": StreamSpec("third_person_rgb", StreamKind.RGB,
-                                       (*cfg.third_person_size, 3), "uint8", cfg.camera_hz),
-        "wrist_rgb": StreamSpec("wrist_rgb", StreamKind.RGB, (*cfg.wrist_size, 3), "uint8",
-                                cfg.camera_hz),
-        "force_torque": StreamSpec("force_torque", StreamKind.FORCE_TORQUE, (6,), "float32",
-                                   cfg.force_torque_hz),
-        "proprio": StreamSpec("proprio", StreamKind.PROPRIO, (PROPRIO_DIM,), "float32",
-                              cfg.proprio_hz),
-    }
+    return franka_sensor_specs(cfg)
 
 
-class CoarseEnv(MultiRateEnv):
+class CoarseEnv(FrankaTableEnv):
     """The MT-Coarse Gymnasium environment (see the module docstring)."""
 
     suite_name = "coarse"
@@ -100,16 +86,7 @@ class CoarseEnv(MultiRateEnv):
             if unknown or not tasks:
                 raise ValueError(f"unknown tasks {sorted(unknown)}; choose from {TASKS}")
             cfg = replace(cfg, tasks=tuple(tasks))
-        self.cfg = cfg
-        d = cfg.max_delta
-        super().__init__(
-            sensor_specs(cfg), action_stream_spec(4, cfg.control_hz),
-            gym.spaces.Box(np.array([-d, -d, -d, -1.0], np.float32),
-                           np.array([d, d, d, 1.0], np.float32), dtype=np.float32),
-            cfg.control_hz, cfg.physics_hz, cfg.episode_s, cfg.terminate_on_success,
-            render_mode)
-        self.metadata = {**self.metadata, "render_fps": cfg.camera_hz}
-        self._sim: Any = None  # built lazily: check_env and registries construct envs freely
+        super().__init__(cfg, render_mode)
         self.episode: CoarseEpisode | None = None
 
     # ------------------------------------------------------------------ simulation
@@ -117,37 +94,19 @@ class CoarseEnv(MultiRateEnv):
     @property
     def sim(self):
         """The :class:`mrest.envs.suites.coarse_sim.CoarseSim` (MuJoCo model, robot, cameras)."""
-        if self._sim is None:
-            from mrest.envs.suites.coarse_sim import CoarseSim
+        return super().sim
 
-            self._sim = CoarseSim(self.cfg)
-        return self._sim
+    def _build_sim(self):
+        from mrest.envs.suites.coarse_sim import CoarseSim
 
-    def _new_episode(self, rng: np.random.Generator, options: dict[str, Any]) -> None:
-        split = options.get("split", self.cfg.split)
-        tasks = tuple(options.get("tasks", self.cfg.tasks))
-        self.episode = sample_episode(rng, split, tasks, self.cfg.n_distractors)
-        self.sim.start_episode(self.episode)
-        self._target_start = self.sim.scene.slot_pose(0)[0].copy()
-        self._target_moved_ns: int | None = None
-        self.instruction, self.task, self.split = (self.episode.instruction, self.episode.task,
-                                                   self.episode.split)
+        return CoarseSim(self.cfg)
 
-    def _set_action(self, action: np.ndarray) -> None:
-        self.sim.set_action(action)
+    def _sample_episode(self, rng: np.random.Generator, split: str,
+                        tasks: tuple[str, ...]) -> CoarseEpisode:
+        return sample_episode(rng, split, tasks, self.cfg.n_distractors)
 
-    def _physics_step(self, fresh: bool) -> None:
-        self._sim.physics_step(fresh)  # built by reset(), which always comes first
-
-    def _refresh(self) -> None:
-        self.sim.refresh()
-
-    def _read(self, stream: str) -> np.ndarray:
-        return self.sim.read(stream)
-
-    def _render_frame(self) -> np.ndarray:
-        s = self.cfg.render_size
-        return self.sim.render_camera("third_person", s, s)
+    def _object_pos(self) -> np.ndarray:
+        return self.sim.scene.slot_pose(0)[0]  # the named object is slot 0
 
     # ------------------------------------------------------------------ task
 
@@ -166,40 +125,12 @@ class CoarseEnv(MultiRateEnv):
             return False
         return not any(self.sim.target_touching_pads())
 
-    def _after_tick(self) -> None:
-        if self._target_moved_ns is None:
-            pos, _ = self.sim.scene.slot_pose(0)
-            if float(np.linalg.norm(pos - self._target_start)) > TARGET_MOVED_M:
-                self._target_moved_ns = int(self.time_ns)
-
     def privileged_state(self) -> dict[str, Any]:
         """Target object pose, its geometry, goal location, TCP, commanded target, gripper."""
         return self.sim.privileged_state(self.episode)
 
     def default_stages(self) -> tuple[StageSpec, ...]:
         return default_stages()
-
-    def task_config(self) -> dict[str, Any]:
-        return asdict(self.cfg)
-
-    def suite_metadata(self) -> dict[str, Any]:
-        # which proprio dims are the TCP's world (x, y): training relates keypoints to the hand
-        # and which carry the commanded target's lead (target-relative actions, TargetLead)
-        lead = TargetLead("proprio", (4, 5, 6), (0, 1, 2), self.cfg.max_lead)
-        return {**super().suite_metadata(), "tcp_xy": {"stream": "proprio", "index": [0, 1]},
-                "target_lead": lead.to_dict()}
-
-    def episode_meta(self) -> dict[str, Any]:
-        if self.episode is None:
-            return {}
-        # when the named object first left its start pose: until then its start position is
-        # where it is (auxiliary keypoint labels, mrest.train.keypoint_labels)
-        return {**self.episode.to_dict(), "target_moved_ns": self._target_moved_ns}
-
-    def close(self) -> None:
-        if self._sim is not None:
-            self._sim.close()
-            self._sim = None
 
 
 def make_expert(env: CoarseEnv):

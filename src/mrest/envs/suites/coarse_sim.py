@@ -18,14 +18,13 @@ from mrest.envs.robot.panda import (
     WristWrench,
 )
 from mrest.envs.scene import WRIST_ONLY_GROUP, TableTopScene
+from mrest.envs.suites.franka_table import PROPRIO_DIM
 
 if TYPE_CHECKING:
     from mrest.envs.suites.coarse_config import CoarseConfig
     from mrest.envs.suites.coarse_tasks import CoarseEpisode
 
 
-PROPRIO_DIM = 7
-"""[TCP x, y, z, gripper width, commanded-target lead dx, dy, dz] (see ``CoarseSim._proprio``)."""
 
 # The wrist camera never sees the arm's links; only it can see the floor (see scene.py).
 _CAMERA_GROUPS = {"skip_groups": {"wrist": (ARM_VISUAL_GROUP,)},

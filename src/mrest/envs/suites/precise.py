@@ -33,19 +33,16 @@ kwargs: ``preset`` (``"small"`` / ``"full"``), ``split``, ``task`` or ``tasks``,
 
 from __future__ import annotations
 
-from dataclasses import asdict, replace
+from dataclasses import replace
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
-from mrest.envs.base import MultiRateEnv, action_stream_spec
+from mrest.envs.suites.franka_table import FrankaTableEnv, franka_sensor_specs
 from mrest.envs.suites.precise_config import PreciseConfig, make_config
 from mrest.envs.suites.precise_tasks import SPLITS, TASKS, PreciseEpisode, sample_episode
-from mrest.streams import StageSpec, TargetLead
+from mrest.streams import StageSpec
 
-PART_MOVED_M = 0.005
-"""Displacement (m) of the part from its start that counts as moved (as MT-Coarse's)."""
 TASK_IDS = {"insert_peg": "InsertPeg", "pick_lift": "PickLift", "shape_sort": "ShapeSort",
             "usb_out": "UsbOut"}
 
@@ -61,12 +58,10 @@ def default_stages() -> tuple[StageSpec, ...]:
 
 
 def sensor_specs(cfg: PreciseConfig):
-    from mrest.envs.suites.coarse import sensor_specs as coarse_specs
-
-    return coarse_specs(cfg)  # same names, shapes, dtypes and rates (reads the same fields)
+    return franka_sensor_specs(cfg)  # MT-Coarse's names, shapes, dtypes and rates
 
 
-class PreciseEnv(MultiRateEnv):
+class PreciseEnv(FrankaTableEnv):
     """The MT-Precise Gymnasium environment (see the module docstring)."""
 
     suite_name = "precise"
@@ -85,60 +80,25 @@ class PreciseEnv(MultiRateEnv):
             tasks = (task,)
         if tasks is not None:
             cfg = replace(cfg, tasks=tuple(tasks))  # PreciseConfig checks the names
-        self.cfg = cfg
-        d = cfg.max_delta
-        super().__init__(
-            sensor_specs(cfg), action_stream_spec(4, cfg.control_hz),
-            gym.spaces.Box(np.array([-d, -d, -d, -1.0], np.float32),
-                           np.array([d, d, d, 1.0], np.float32), dtype=np.float32),
-            cfg.control_hz, cfg.physics_hz, cfg.episode_s, cfg.terminate_on_success,
-            render_mode)
-        self.metadata = {**self.metadata, "render_fps": cfg.camera_hz}
-        self._sim: Any = None  # built lazily: check_env and registries construct envs freely
+        super().__init__(cfg, render_mode)
         self.episode: PreciseEpisode | None = None
 
     @property
     def sim(self):
         """The :class:`mrest.envs.suites.precise_sim.PreciseSim`."""
-        if self._sim is None:
-            from mrest.envs.suites.precise_sim import PreciseSim
+        return super().sim
 
-            self._sim = PreciseSim(self.cfg)
-        return self._sim
+    def _build_sim(self):
+        from mrest.envs.suites.precise_sim import PreciseSim
 
-    def _new_episode(self, rng: np.random.Generator, options: dict[str, Any]) -> None:
-        split = options.get("split", self.cfg.split)
-        tasks = tuple(options.get("tasks", self.cfg.tasks))
-        self.episode = sample_episode(rng, split, tasks, self.cfg.n_distractors)
-        self.sim.start_episode(self.episode)
-        self.instruction, self.task, self.split = (self.episode.instruction, self.episode.task,
-                                                   self.episode.split)
-        self._part_start = self._part_pos().copy()
-        self._part_moved_ns: int | None = None
+        return PreciseSim(self.cfg)
 
-    def _set_action(self, action: np.ndarray) -> None:
-        self.sim.set_action(action)
+    def _sample_episode(self, rng: np.random.Generator, split: str,
+                        tasks: tuple[str, ...]) -> PreciseEpisode:
+        return sample_episode(rng, split, tasks, self.cfg.n_distractors)
 
-    def _physics_step(self, fresh: bool) -> None:
-        self._sim.physics_step(fresh)  # built by reset(), which always comes first
-
-    def _refresh(self) -> None:
-        self.sim.refresh()
-
-    def _read(self, stream: str) -> np.ndarray:
-        return self.sim.read(stream)
-
-    def _render_frame(self) -> np.ndarray:
-        s = self.cfg.render_size
-        return self.sim.render_camera("third_person", s, s)
-
-    def _part_pos(self) -> np.ndarray:
+    def _object_pos(self) -> np.ndarray:
         return self.sim.data.xpos[self.sim.scene.fixture.target_body(self.episode)]
-
-    def _after_tick(self) -> None:
-        if self._part_moved_ns is None and float(np.linalg.norm(
-                self._part_pos() - self._part_start)) > PART_MOVED_M:
-            self._part_moved_ns = int(self.time_ns)
 
     def is_success(self) -> bool:
         return self.episode is not None and self.sim.is_success()
@@ -149,27 +109,6 @@ class PreciseEnv(MultiRateEnv):
 
     def default_stages(self) -> tuple[StageSpec, ...]:
         return default_stages()
-
-    def task_config(self) -> dict[str, Any]:
-        return asdict(self.cfg)
-
-    def suite_metadata(self) -> dict[str, Any]:
-        # the same proprio layout as MT-Coarse: TCP world (x, y) and the commanded target's lead
-        lead = TargetLead("proprio", (4, 5, 6), (0, 1, 2), self.cfg.max_lead)
-        return {**super().suite_metadata(), "tcp_xy": {"stream": "proprio", "index": [0, 1]},
-                "target_lead": lead.to_dict()}
-
-    def episode_meta(self) -> dict[str, Any]:
-        if self.episode is None:
-            return {}
-        # when the part first left its start pose (until then its start position is where it
-        # is: auxiliary keypoint labels, mrest.train.keypoint_labels)
-        return {**self.episode.to_dict(), "target_moved_ns": self._part_moved_ns}
-
-    def close(self) -> None:
-        if self._sim is not None:
-            self._sim.close()
-            self._sim = None
 
 
 def make_expert(env: PreciseEnv):
