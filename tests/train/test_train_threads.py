@@ -53,6 +53,11 @@ def test_adaptive_threads_follows_other_processes_and_rechecks_after_the_interva
     m.advance(31.0)
     assert th.update() == 2
     assert th.changes == [2, 1, 2]
+    torch.set_num_threads(3)
+    th2 = AdaptiveThreads(cpus=2, sample=m.sample, clock=lambda: m.t, sleep=m.advance)
+    th2.update()
+    th2.restore()
+    assert torch.get_num_threads() == 3
 
 
 def test_without_proc_stat_the_load_average_less_our_threads_decides(keep_threads):

@@ -341,6 +341,8 @@ def _train(cfg: Config, data: str | Path, out: str | Path, ctx: DistContext, res
             bar.close()
         if writer is not None:
             writer.close()
+        if threads is not None:
+            threads.restore()
     if ctx.is_main and not _has_ckpt(ckpt_dir):  # zero epochs: still leave a loadable policy
         _save(ckpt_dir, policy, cfg, vlm_build, ds, start_epoch, step, history, opt, sched)
     epochs_done = history[-1]["epoch"] if history else start_epoch

@@ -54,13 +54,14 @@ class AdaptiveThreads:
                  sample: Callable[[], CpuSample | None] = sample_cpu,
                  loadavg: Callable[[], tuple[float, float, float]] = os.getloadavg,
                  clock: Callable[[], float] = time.monotonic,
-                 sleep: Callable[[float], None] = time.sleep, first_window_s: float = 0.5):
+                 sleep: Callable[[float], None] = time.sleep, first_window_s: float = 0.25):
         self.interval_s, self.cpus = interval_s, cpus or os.cpu_count() or 1
         self._sample, self._loadavg, self._clock, self._sleep = sample, loadavg, clock, sleep
         self._first_window_s = first_window_s
         self._last: CpuSample | None = None
         self._next = -float("inf")
         self.threads = 0
+        self._before = torch.get_num_threads()
         self.changes: list[int] = []
         """Every thread count set, in order (the run's log reports them)."""
 
@@ -80,6 +81,11 @@ class AdaptiveThreads:
             self.threads = want
             self.changes.append(want)
         return self.threads
+
+    def restore(self) -> None:
+        """Give the process back the thread count it had before (training is one call of a
+        longer program: a notebook, the quickstart's evaluation after it)."""
+        torch.set_num_threads(self._before)
 
     def _others(self) -> float:
         """Cores' worth of CPU the other processes used since the last check."""
