@@ -58,3 +58,30 @@ def test_a_discrete_gripper_is_snapped_not_averaged():
 def test_bad_settings_are_refused(kw):
     with pytest.raises(ValueError):
         ChunkBlend(**kw)
+
+
+def test_a_negative_decay_favours_the_newest_chunk_without_overflow():
+    b = ChunkBlend(4, STEP, decay=-2.0)
+    outs = [Out(100, _chunk(0.0)), Out(120, _chunk(10.0))]
+    w = np.exp(2.0 * np.arange(2))
+    assert b.blend(outs, 120)[0] == pytest.approx((2 * w[0] + 10 * w[1]) / w.sum(), rel=1e-6)
+    many = ChunkBlend(400, STEP, decay=-5.0)  # exp(5 * 399) alone would overflow
+    outs = [Out(i * STEP, _chunk(float(i), h=400)) for i in range(400)]
+    got = many.blend(outs, 399 * STEP)
+    assert np.isfinite(got).all() and got[0] == pytest.approx(399.0)
+
+
+def test_set_chunk_decay_reblends_a_chunking_policy_and_refuses_a_single_step_one(
+        tiny_chunked_run, tiny_trained_run):
+    from mrest.checkpoints.store import load_policy
+    from mrest.chunks import set_chunk_decay
+    from mrest.errors import ConfigError
+
+    chunked = load_policy(tiny_chunked_run[0])
+    assert chunked.chunk_blend.decay == pytest.approx(0.01)  # the config's
+    set_chunk_decay(chunked, -0.5)
+    assert chunked.chunk_blend.decay == -0.5 and chunked.chunk_blend.horizon == 4
+    with pytest.raises(ValueError, match="finite"):
+        set_chunk_decay(chunked, float("inf"))
+    with pytest.raises(ConfigError, match="one action per tick"):
+        set_chunk_decay(load_policy(tiny_trained_run[0]), 0.3)

@@ -6,8 +6,12 @@ chunk is a stage output like any other: it has a tick time and becomes available
 stage's latency. Whoever applies actions blends, for the control time ``t``, the entry for ``t``
 of every chunk available that covers ``t`` (ACT's temporal ensembling: weights
 ``exp(-decay * i)``, ``i = 0`` for the oldest chunk, so with a small ``decay`` all chunks count
-nearly alike). This one implementation serves training-time validation, ``mrest eval`` (the
-virtual clock) and ``mrest run`` (the wall clock), through ``PolicyStepper.action_at``.
+nearly alike, a large one follows the oldest chunk, nearly open loop, and a negative one the
+newest, LeRobot's sign convention). The decay is an evaluation-time setting: ``mrest eval``
+and ``mrest run`` take ``--chunk-decay`` to blend a trained policy's chunks differently
+(:func:`set_chunk_decay`). This one implementation serves training-time validation, ``mrest
+eval`` (the virtual clock) and ``mrest run`` (the wall clock), through
+``PolicyStepper.action_at``.
 
 Discrete action dimensions (a binary gripper) are blended as numbers and then snapped to the
 nearer of their two values, so a blend never commands a half-open gripper that no chunk asked
@@ -37,7 +41,8 @@ class ChunkBlend:
     step_ns: int
     """Time between consecutive actions of a chunk (the action stream's period)."""
     decay: float = 0.01
-    """Temporal-ensembling weight decay per chunk, oldest first (ACT: 0.01)."""
+    """Temporal-ensembling weight decay per chunk, oldest first (ACT: 0.01; negative favours
+    the newest chunks)."""
     discrete: tuple[tuple[int, float, float], ...] = ()
     """(dim, low, high) of each two-valued action dimension (snapped after blending)."""
 
@@ -45,8 +50,8 @@ class ChunkBlend:
         if self.horizon < 1 or self.step_ns <= 0:
             raise ValueError(f"chunk horizon must be >= 1 and step > 0, got {self.horizon}, "
                              f"{self.step_ns} ns")
-        if not np.isfinite(self.decay) or self.decay < 0:
-            raise ValueError(f"chunk blend decay must be finite and >= 0, got {self.decay}")
+        if not np.isfinite(self.decay):
+            raise ValueError(f"chunk blend decay must be a finite number, got {self.decay}")
 
     def entry(self, tick_ns: int, t_ns: int) -> int:
         """Index of the chunk entry for control time ``t_ns`` in a chunk ticked at ``tick_ns``
@@ -69,9 +74,23 @@ class ChunkBlend:
                 weights.append(len(weights))
         if not chunks:
             return _finish(_chunk(outputs[-1].value)[-1].copy(), self.discrete)
-        w = np.exp(-self.decay * np.asarray(weights, np.float64))
+        logw = -self.decay * np.asarray(weights, np.float64)
+        w = np.exp(logw - logw.max())  # the same ratios; a negative decay cannot overflow
         blended = (np.stack(chunks).astype(np.float64) * w[:, None]).sum(0) / w.sum()
         return _finish(blended.astype(np.float32), self.discrete)
+
+
+def set_chunk_decay(policy: Any, decay: float) -> None:
+    """Blend ``policy``'s action chunks with ``decay`` from now on, wherever it runs (the
+    ``--chunk-decay`` of ``mrest eval`` and ``mrest run``; its weights are untouched). A policy
+    that predicts single actions has nothing to blend and is refused."""
+    if getattr(policy, "chunk_blend", None) is None:
+        from mrest.errors import ConfigError
+
+        raise ConfigError("--chunk-decay: this policy predicts one action per tick "
+                          "(policy.action_chunk=1), so it has no chunks to blend")
+    ChunkBlend(1, 1, float(decay))  # the same check as every blend
+    policy.chunk_decay_override = float(decay)
 
 
 def _chunk(value: Any) -> np.ndarray:

@@ -100,7 +100,8 @@ class PolicyConfig:
     single-step head)."""
     chunk_decay: float = 0.01
     """Temporal-ensembling decay when blending chunks (ACT's k; weights exp(-k i), oldest
-    first)."""
+    first: larger follows the oldest chunk, negative the newest). Read at evaluation and run
+    time, so ``mrest eval|run --chunk-decay`` can change it for a trained policy."""
     grounding_prior: bool = True
     """Start the target token's attention from the VLM's zero-shot patch-text grounding,
     where the backbone has one (``mini`` does; CLIP's patches are not text-aligned)."""
@@ -489,7 +490,7 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
     "policy.head_hidden": (1, math.inf, True),
     "policy.head_layers": (0, math.inf, True),
     "policy.action_chunk": (1, math.inf, True),
-    "policy.chunk_decay": (0.0, math.inf, True),
+    "policy.chunk_decay": (-1e3, 1e3, True),
     "stages.rate_hz": (0.0, math.inf, False),
     "stages.single_rate_hz": (0.0, math.inf, False),
     "stages.latency_ms": (0.0, math.inf, True),

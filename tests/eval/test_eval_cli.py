@@ -51,3 +51,26 @@ def test_cli_latency_setting_and_video(synthetic_checkpoint, tmp_path):
     assert "episode0001_push_0" in video
     with imageio.get_reader(video) as r:
         assert r.count_frames() == 9  # 30 Hz camera samples over 20 ticks at 75 Hz: 0..0.2667 s
+
+
+def test_cli_chunk_decay_is_recorded_and_refused_for_a_single_step_policy(
+        tiny_chunked_run, tmp_path, synthetic_checkpoint, capsys):
+    ck = tiny_chunked_run[0]
+    for workers in ("1", "2"):
+        out = tmp_path / f"k{workers}"
+        assert _run(ck, out, "--chunk-decay", "-0.3", "--workers", workers,
+                    "--max-steps", "10") == 0
+        assert json.loads((out / "eval.json").read_text())["config"]["chunk_decay"] == -0.3
+    assert _run(synthetic_checkpoint, tmp_path / "single", "--chunk-decay", "0.3") != 0
+    assert "one action per tick" in capsys.readouterr().err
+
+
+def test_a_worker_blends_with_the_spec_s_chunk_decay(tiny_chunked_run):
+    from mrest.eval import workers
+
+    spec = workers.WorkerSpec("synthetic", "train", None, chunk_decay=-0.3)
+    workers.init_worker(str(tiny_chunked_run[0]), spec)
+    try:
+        assert workers._State.policy.chunk_blend.decay == -0.3
+    finally:
+        workers.close_worker()

@@ -44,6 +44,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tasks", nargs="+", default=None, help="evaluate only these tasks")
     p.add_argument("--max-steps", type=int, default=None,
                    help="cap control steps per episode (quick checks)")
+    p.add_argument("--chunk-decay", type=float, default=None, metavar="K",
+                   help="blend a chunking policy's action chunks with this temporal-ensembling "
+                        "decay instead of its config's (ACT's k: weights exp(-k i), oldest "
+                        "chunk first; negative favours the newest)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -60,7 +64,8 @@ def run(args: argparse.Namespace) -> int:
                       args.workers, args.seed, args.out, progress=not args.no_progress,
                       latency=latency, video_episodes=args.video_episodes, tasks=args.tasks,
                       max_steps=args.max_steps, seed_set=args.seed_set,
-                      backend=args.backend, ray_address=args.ray_address)
+                      backend=args.backend, ray_address=args.ray_address,
+                      chunk_decay=args.chunk_decay)
     for task, t in result.per_task.items():
         print(f"  {task:<32} {format_rate(t['successes'], t['episodes'])}")
     print(f"mean success {format_rate(result.successes, len(result.episodes))} "

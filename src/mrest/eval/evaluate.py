@@ -131,7 +131,7 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
              tasks: Sequence[str] | None = None, max_steps: int | None = None,
              env_kwargs: dict[str, Any] | None = None, tags: dict[str, Any] | None = None,
              seed_set: str = "validation", backend: str = "local",
-             ray_address: str | None = None) -> EvalResult:
+             ray_address: str | None = None, chunk_decay: float | None = None) -> EvalResult:
     """Roll out ``episodes_per_task`` episodes of every task of ``suite`` on ``split``.
 
     ``checkpoint`` is a checkpoint path, a picklable policy factory, or a live policy (one
@@ -141,7 +141,9 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
     ``seed_set`` picks the episode seeds: ``validation`` to choose between variants, ``test``
     to report (disjoint; :mod:`mrest.eval.seeds`). ``backend`` is ``local`` (this process or
     a spawned pool) or ``ray`` (on a local Ray of ``workers`` CPUs, or the cluster at
-    ``ray_address``); both give the same episodes.
+    ``ray_address``); both give the same episodes. ``chunk_decay`` blends a chunking policy's
+    chunks with that decay instead of its config's (:func:`mrest.chunks.set_chunk_decay`; a
+    live policy passed in keeps it).
     """
     latency = latency or LatencySetting()
     if episodes_per_task < 1:
@@ -156,6 +158,10 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
                           f"got {max_steps}")
     task_list = _select_tasks(suite_tasks(suite, split), tasks, suite)
     policy, ident = _prepare_policy(checkpoint, suite, workers > 1 or backend == "ray")
+    if chunk_decay is not None:
+        from mrest.chunks import set_chunk_decay
+
+        set_chunk_decay(policy if policy is not None else load_policy(checkpoint), chunk_decay)
     env_kwargs = {**recorded_env(suite, _trained_task_config(checkpoint, policy)),
                   **dict(env_kwargs or {})}
     _check_compatible(ident, suite, task_list[0], split, env_kwargs, latency)
@@ -168,11 +174,12 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
     spec = WorkerSpec(suite, split, latency.seconds(), video_orders=frozenset(video_episodes),
                       video_dir=None if out is None or not video_episodes else str(out / "videos"),
                       max_steps=max_steps, env_kwargs=dict(env_kwargs or {}),
-                      suite_info=suite_info(suite))
+                      suite_info=suite_info(suite), chunk_decay=chunk_decay)
     config = {"suite": suite, "split": split, "tasks": task_list, "seed": seed,
               "seed_set": seed_set,
               "episodes_per_task": episodes_per_task, "max_steps": max_steps,
-              "env_kwargs": spec.env_kwargs, "latency": latency.to_dict()}
+              "env_kwargs": spec.env_kwargs, "latency": latency.to_dict(),
+              "chunk_decay": chunk_decay}
     if out is not None:
         from mrest.outputs import mark_if_new
 

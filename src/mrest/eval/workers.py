@@ -40,6 +40,8 @@ class WorkerSpec:
     suite_info: Any = None
     """The registry's ``SuiteInfo``, re-registered in workers where it is missing (suites
     registered at run time, outside ``mrest.envs.suites``)."""
+    chunk_decay: float | None = None
+    """Blend the policy's action chunks with this decay (None = its config's)."""
 
 
 class _State:
@@ -59,6 +61,10 @@ def init_worker(source: PolicySource, spec: WorkerSpec, policy: Any = None) -> N
         if spec.suite not in SUITES:
             register_suite(spec.suite_info)
     _State.policy = policy if policy is not None else load_policy(source)
+    if spec.chunk_decay is not None:
+        from mrest.chunks import set_chunk_decay
+
+        set_chunk_decay(_State.policy, spec.chunk_decay)
     _State.spec = spec
     _State.envs = {}
 

@@ -337,7 +337,13 @@ class MResTPolicy(nn.Module):
         gi = self.normalizer.discrete_gripper
         lo, hi = (float(v) for v in self.normalizer.gripper_values)
         return ChunkBlend(self.horizon, self.streams[self.action_stream].period_ns,
-                          float(self.cfg.chunk_decay), () if gi is None else ((gi, lo, hi),))
+                          self._chunk_decay(), () if gi is None else ((gi, lo, hi),))
+
+    def _chunk_decay(self) -> float:
+        """The blend's decay: ``--chunk-decay`` where evaluation set one
+        (:func:`mrest.chunks.set_chunk_decay`), else the config's."""
+        override = getattr(self, "chunk_decay_override", None)
+        return float(self.cfg.chunk_decay if override is None else override)
 
     @property
     def device(self) -> torch.device:

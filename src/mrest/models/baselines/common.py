@@ -151,8 +151,14 @@ class SingleStagePolicy(nn.Module, abc.ABC):
         gi = self.normalizer.discrete_gripper
         lo, hi = (float(v) for v in self.normalizer.gripper_values)
         return ChunkBlend(self.horizon, self.streams[self.action_stream].period_ns,
-                          float(self.policy_cfg.chunk_decay),
+                          self._chunk_decay(),
                           () if gi is None else ((gi, lo, hi),))
+
+    def _chunk_decay(self) -> float:
+        """The blend's decay: ``--chunk-decay`` where evaluation set one
+        (:func:`mrest.chunks.set_chunk_decay`), else the config's."""
+        override = getattr(self, "chunk_decay_override", None)
+        return float(self.policy_cfg.chunk_decay if override is None else override)
 
     # ------------------------------------------------------------------ inputs
     def text_embedding(self, texts: list[str]) -> torch.Tensor:

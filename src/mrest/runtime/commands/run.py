@@ -49,6 +49,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data", default=None, help="--robot replay: dataset path")
     p.add_argument("--episode", type=int, default=0, help="--robot replay: episode index")
     p.add_argument("--vlm-path", default=None, help="where the VLM weights are (hf-clip)")
+    p.add_argument("--chunk-decay", type=float, default=None, metavar="K",
+                   help="blend the policy's action chunks with this temporal-ensembling decay "
+                        "instead of its config's (as mrest eval --chunk-decay)")
     p.add_argument("--intra-op-threads", type=int, default=1,
                    help="torch threads per stage thread (default 1)")
     p.add_argument("--stale-consumer-periods", type=float, default=3.0, metavar="N",
@@ -164,6 +167,10 @@ def run(args: argparse.Namespace) -> int:
         policy = load_policy(args.checkpoint, vlm_path=args.vlm_path)
     except (CheckpointError, FileNotFoundError) as e:
         raise UserError(str(e)) from e
+    if args.chunk_decay is not None:
+        from mrest.chunks import set_chunk_decay
+
+        set_chunk_decay(policy, args.chunk_decay)
     robot = make_robot(args, policy)
     check_streams(policy, robot)
     robot.prepare()  # builds the sim episode, which draws the instruction
