@@ -91,11 +91,6 @@ class CoarseEnv(FrankaTableEnv):
 
     # ------------------------------------------------------------------ simulation
 
-    @property
-    def sim(self):
-        """The :class:`mrest.envs.suites.coarse_sim.CoarseSim` (MuJoCo model, robot, cameras)."""
-        return super().sim
-
     def _build_sim(self):
         from mrest.envs.suites.coarse_sim import CoarseSim
 

@@ -66,7 +66,8 @@ class FrankaTableEnv(MultiRateEnv):
 
     @abstractmethod
     def _build_sim(self) -> Any:
-        """The suite's simulation (MuJoCo model, robot, cameras) for ``self.cfg``."""
+        """The suite's simulation (MuJoCo model, robot, cameras) for ``self.cfg``
+        (``CoarseSim``, ``PreciseSim``)."""
 
     @abstractmethod
     def _sample_episode(self, rng: np.random.Generator, split: str,

@@ -83,11 +83,6 @@ class PreciseEnv(FrankaTableEnv):
         super().__init__(cfg, render_mode)
         self.episode: PreciseEpisode | None = None
 
-    @property
-    def sim(self):
-        """The :class:`mrest.envs.suites.precise_sim.PreciseSim`."""
-        return super().sim
-
     def _build_sim(self):
         from mrest.envs.suites.precise_sim import PreciseSim
 
