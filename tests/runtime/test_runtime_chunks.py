@@ -40,15 +40,19 @@ def test_the_stepper_steps_through_a_chunk_between_fast_ticks(tiny_chunked_run):
     assert not np.allclose(got[0], got[1])  # the entries differ: it is not one action repeated
 
 
-@pytest.mark.parametrize("PRECISION", ["fp32", "auto"])
-def test_run_replay_drives_a_chunking_policy(tiny_chunked_run, tmp_path, capsys, PRECISION):
+@pytest.mark.parametrize(("PRECISION", "DECAY"), [("fp32", []), ("auto", []),
+                                                  ("fp32", ["--chunk-decay", "-0.2"])])
+def test_run_replay_drives_a_chunking_policy(tiny_chunked_run, tmp_path, capsys, PRECISION,
+                                             DECAY):
     """The blended action, not the chunk, reaches the robot (the executor refuses an action
-    of another size than the policy's action stream, which would trip the run)."""
+    of another size than the policy's action stream, which would trip the run), with the
+    checkpoint's blend or another one given at run time."""
     ckpt, data, clip = tiny_chunked_run
     out = tmp_path / "out"
     rc = main(["run", "--checkpoint", str(ckpt), "--robot", "replay", "--data", str(data),
                "--duration", "1.0", "--out", str(out), "--vlm-path", str(clip),
-               "--stale-periods", "50", "--max-misses", "1000", "--precision", PRECISION])
+               "--stale-periods", "50", "--max-misses", "1000", "--precision", PRECISION,
+               *DECAY])
     assert rc == 0, capsys.readouterr().err
     m = json.loads((out / "metrics.json").read_text())
     assert m["trip"] is None and m["stages"]["fast"]["ticks"] > 20
