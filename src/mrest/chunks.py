@@ -80,16 +80,22 @@ class ChunkBlend:
         return _finish(blended.astype(np.float32), self.discrete)
 
 
-def set_chunk_decay(policy: Any, decay: float) -> None:
-    """Blend ``policy``'s action chunks with ``decay`` from now on, wherever it runs (the
-    ``--chunk-decay`` of ``mrest eval`` and ``mrest run``; its weights are untouched). A policy
-    that predicts single actions has nothing to blend and is refused."""
-    if getattr(policy, "chunk_blend", None) is None:
+def check_chunk_decay(horizon: int, decay: float) -> None:
+    """Refuse ``decay`` for a policy with chunks of ``horizon`` actions: a single-step policy
+    (horizon 1) has nothing to blend, and the decay must pass every blend's check."""
+    if horizon <= 1:
         from mrest.errors import ConfigError
 
         raise ConfigError("--chunk-decay: this policy predicts one action per tick "
                           "(policy.action_chunk=1), so it has no chunks to blend")
-    ChunkBlend(1, 1, float(decay))  # the same check as every blend
+    ChunkBlend(horizon, 1, float(decay))
+
+
+def set_chunk_decay(policy: Any, decay: float) -> None:
+    """Blend ``policy``'s action chunks with ``decay`` from now on, wherever it runs (the
+    ``--chunk-decay`` of ``mrest eval`` and ``mrest run``; its weights are untouched)."""
+    blend = getattr(policy, "chunk_blend", None)
+    check_chunk_decay(1 if blend is None else blend.horizon, decay)
     policy.chunk_decay_override = float(decay)
 
 

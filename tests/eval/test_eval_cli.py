@@ -61,8 +61,10 @@ def test_cli_chunk_decay_is_recorded_and_refused_for_a_single_step_policy(
         assert _run(ck, out, "--chunk-decay", "-0.3", "--workers", workers,
                     "--max-steps", "10") == 0
         assert json.loads((out / "eval.json").read_text())["config"]["chunk_decay"] == -0.3
-    assert _run(synthetic_checkpoint, tmp_path / "single", "--chunk-decay", "0.3") != 0
-    assert "one action per tick" in capsys.readouterr().err
+    for workers in ("1", "2"):  # from the built policy, and from the recorded config
+        assert _run(synthetic_checkpoint, tmp_path / f"single{workers}", "--chunk-decay", "0.3",
+                    "--workers", workers) != 0
+        assert "one action per tick" in capsys.readouterr().err
 
 
 def test_a_worker_blends_with_the_spec_s_chunk_decay(tiny_chunked_run):

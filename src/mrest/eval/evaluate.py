@@ -25,7 +25,7 @@ from mrest.distributed.backend import check_backend
 from mrest.errors import ConfigError
 from mrest.eval.errors import ResultsError, SuiteError
 from mrest.eval.latency import LatencySetting, check_stages
-from mrest.eval.policy_source import PolicySource, identify, load_policy
+from mrest.eval.policy_source import PolicySource, identify, is_checkpoint_path, load_policy
 from mrest.eval.rollout import EpisodeResult
 from mrest.eval.seeds import SEED_SETS, EpisodeJob, plan_episodes
 from mrest.eval.stats import wilson_interval
@@ -158,10 +158,10 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
                           f"got {max_steps}")
     task_list = _select_tasks(suite_tasks(suite, split), tasks, suite)
     policy, ident = _prepare_policy(checkpoint, suite, workers > 1 or backend == "ray")
-    if chunk_decay is not None:
-        from mrest.chunks import set_chunk_decay
+    if chunk_decay is not None:  # refused here, before any worker starts; init_worker applies it
+        from mrest.chunks import check_chunk_decay
 
-        set_chunk_decay(policy if policy is not None else load_policy(checkpoint), chunk_decay)
+        check_chunk_decay(_chunk_horizon(checkpoint, policy), chunk_decay)
     env_kwargs = {**recorded_env(suite, _trained_task_config(checkpoint, policy)),
                   **dict(env_kwargs or {})}
     _check_compatible(ident, suite, task_list[0], split, env_kwargs, latency)
@@ -199,6 +199,18 @@ def evaluate(checkpoint: PolicySource, suite: str, split: str = "train",
     if out is not None:
         write_results(result, out)
     return result
+
+
+def _chunk_horizon(source: PolicySource, policy: StagedPolicy | None) -> int:
+    """Actions per chunk of the policy (1: single-step), from the built policy or, for
+    parallel workers, the checkpoint's recorded config without loading its weights."""
+    if policy is None and is_checkpoint_path(source):
+        from mrest.checkpoints.identity import read_checkpoint
+
+        _, doc = read_checkpoint(Path(source))
+        return int(doc["config"]["policy"].get("action_chunk", 1))
+    blend = getattr(policy if policy is not None else load_policy(source), "chunk_blend", None)
+    return 1 if blend is None else blend.horizon
 
 
 def _prepare_policy(source: PolicySource, suite: str, parallel: bool
