@@ -204,6 +204,10 @@ class TrainConfig:
     """Linear warm-up from 0, then cosine decay to 0."""
     grad_clip: float = 1.0
     """Max gradient norm."""
+    ema_decay: float = 0.0
+    """Exponential moving average of the trainable weights (``mrest.train.ema``); the
+    checkpoint saves the average, so evaluation and the runtime use it. Decay per step,
+    ramped up over the first steps; 0 = off (the last step's weights)."""
     fused_adamw: bool = True
     """Torch's fused AdamW kernel (CPU, CUDA) instead of the multi-tensor one: the same
     update, with the optimiser step about 2x faster on the cpu preset's ~180 small tensors;
@@ -509,6 +513,7 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
     "train.weight_decay": (0.0, math.inf, True),
     "train.warmup_epochs": (0.0, math.inf, True),
     "train.grad_clip": (0.0, math.inf, False),
+    "train.ema_decay": (0.0, 1.0, True),
     "train.preload_images_mib": (0, math.inf, True),
     "train.steps_per_epoch": (1, math.inf, True),
     "train.gripper_loss_weight": (0.0, math.inf, True),
@@ -571,6 +576,9 @@ def config_errors(cfg: Config) -> list[str]:
             if bad:
                 errors.append(f"{key} must be {_range_text(*rule)}, got {value!r}")
     p, a, t = cfg.policy, cfg.augment, cfg.train
+    if isinstance(t.ema_decay, int | float) and t.ema_decay == 1.0:
+        errors.append("train.ema_decay must be below 1 (1 would never move the average off "
+                      "the initial weights); 0 turns the average off")
     if not p.wrist_widths or len(p.wrist_widths) != len(p.wrist_blocks):
         errors.append(f"policy.wrist_widths {p.wrist_widths!r} and policy.wrist_blocks "
                       f"{p.wrist_blocks!r} must be non-empty and of the same length")

@@ -9,6 +9,7 @@ runs data-parallel, one global batch per step (``mrest.train.distributed``).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from collections.abc import Callable
@@ -29,6 +30,7 @@ from mrest.outputs import mark_if_new
 from mrest.stage_chain import chain_text
 from mrest.train.data import TrainData
 from mrest.train.distributed import DistContext, global_loss, init_from_env, item_groups, step_share
+from mrest.train.ema import WeightEMA
 from mrest.train.feature_cache import FeatureCache
 from mrest.train.keypoint_scenes import KeypointScenes, build_keypoint_scenes
 from mrest.train.optim import make_optimizer, make_scheduler
@@ -261,6 +263,7 @@ def _train(cfg: Config, data: str | Path, out: str | Path, ctx: DistContext, res
     params = policy.trainable_parameters()
     opt = make_optimizer(params, t.lr, t.weight_decay, fused=t.fused_adamw)
     sched = make_scheduler(opt, round(t.warmup_epochs * steps_per_epoch), total_steps)
+    ema = WeightEMA(params, t.ema_decay) if t.ema_decay > 0 else None
     ckpt_dir = out / "checkpoint"
     start_epoch, step = 0, 0
     history: list[dict[str, float]] = []
@@ -269,7 +272,7 @@ def _train(cfg: Config, data: str | Path, out: str | Path, ctx: DistContext, res
                           and _has_ckpt(ckpt_dir) else None)
     if state is not None:
         start_epoch, step, history = _restore(state, ckpt_dir if ctx.is_main else None,
-                                              policy, opt, sched)
+                                              policy, opt, sched, ema)
         _log(f"resumed from {ckpt_dir} at epoch {start_epoch} (step {step})", quiet)
     model = ctx.wrap(policy)
     group_of = item_groups(tdata.groups, len(tdata.sampler)) if ctx.active else None
@@ -308,6 +311,8 @@ def _train(cfg: Config, data: str | Path, out: str | Path, ctx: DistContext, res
                                          model=model, loss_scale=share.scale)
                 sched.step()
                 step += 1
+                if ema is not None:
+                    ema.update(step)
                 n_samples += len(idx)
                 last_loss = global_loss(ctx, info["loss"], share.scale)
                 ep_losses.append(last_loss)
@@ -331,9 +336,11 @@ def _train(cfg: Config, data: str | Path, out: str | Path, ctx: DistContext, res
             done = epoch + 1
             if ctx.is_main and (done % t.ckpt_every_epochs == 0 or done == t.epochs
                                 or done == stop_after_epoch):
-                _save(ckpt_dir, policy, cfg, vlm_build, ds, done, step, history, opt, sched)
+                _save(ckpt_dir, policy, cfg, vlm_build, ds, done, step, history, opt, sched,
+                      ema)
             if epoch_end is not None and ctx.is_main:
-                epoch_end(done, policy)
+                with ema.averaged() if ema is not None else contextlib.nullcontext():
+                    epoch_end(done, policy)
             if stop_after_epoch is not None and done >= stop_after_epoch:
                 break
     finally:
@@ -344,7 +351,8 @@ def _train(cfg: Config, data: str | Path, out: str | Path, ctx: DistContext, res
         if threads is not None:
             threads.restore()
     if ctx.is_main and not _has_ckpt(ckpt_dir):  # zero epochs: still leave a loadable policy
-        _save(ckpt_dir, policy, cfg, vlm_build, ds, start_epoch, step, history, opt, sched)
+        _save(ckpt_dir, policy, cfg, vlm_build, ds, start_epoch, step, history, opt, sched,
+              ema)
     epochs_done = history[-1]["epoch"] if history else start_epoch
     if threads is not None:
         _log(f"intra-op threads by idle cores (train.num_threads=0): {threads.changes}", quiet)
@@ -433,7 +441,10 @@ def _has_ckpt(d: Path) -> bool:
 
 def _save(ckpt_dir: Path, policy: Policy, cfg: Config, vlm_build: dict[str, Any],
           ds: Dataset, epoch: int, step: int, history: list[dict[str, float]],
-          opt: torch.optim.Optimizer, sched: torch.optim.lr_scheduler.LRScheduler) -> None:
+          opt: torch.optim.Optimizer, sched: torch.optim.lr_scheduler.LRScheduler,
+          ema: WeightEMA | None = None) -> None:
+    """The checkpoint: the weights evaluation uses (with ``ema``, the average) and the resume
+    state (with ``ema``, also the online weights the optimiser is moving)."""
     resume_state = {
         "epoch": epoch, "step": step,
         "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
@@ -443,17 +454,27 @@ def _save(ckpt_dir: Path, policy: Policy, cfg: Config, vlm_build: dict[str, Any]
     }
     progress = {"epoch": epoch, "step": step, "history": history,
                 "dataset": str(Path(ds.path).resolve())}
-    save_checkpoint(ckpt_dir, policy, cfg, vlm_build, ds.suite, progress, resume_state)
+    if ema is None:
+        save_checkpoint(ckpt_dir, policy, cfg, vlm_build, ds.suite, progress, resume_state)
+        return
+    with ema.averaged() as online:
+        resume_state["ema_online"] = [o.cpu() for o in online]
+        save_checkpoint(ckpt_dir, policy, cfg, vlm_build, ds.suite, progress, resume_state)
 
 
 def _restore(state: dict[str, Any], ckpt_dir: Path | None, policy: Policy,
-             opt: torch.optim.Optimizer, sched: torch.optim.lr_scheduler.LRScheduler
-             ) -> tuple[int, int, list[dict[str, float]]]:
+             opt: torch.optim.Optimizer, sched: torch.optim.lr_scheduler.LRScheduler,
+             ema: WeightEMA | None = None) -> tuple[int, int, list[dict[str, float]]]:
     """Continue from ``state``; the weights from ``ckpt_dir`` (None: they come from rank 0)."""
     from mrest.checkpoints.store import load_weights
 
     if ckpt_dir is not None:
         policy.load_state_dict(load_weights(ckpt_dir), strict=False)
+    if ema is not None:
+        if "ema_online" not in state:
+            raise ValueError("the resume state has no online weights for train.ema_decay: "
+                             "the checkpoint was not written by an averaging run")
+        ema.restore(state["ema_online"])
     opt.load_state_dict(state["optimizer"])
     sched.load_state_dict(state["scheduler"])
     torch.set_rng_state(state["torch_rng"])
