@@ -17,8 +17,10 @@ Each episode gets one label:
 * ``never_closed``: the gripper command never switched to close;
 * ``closed_off_target``: it closed more than 1 cm beside or 1.5 cm above the grasp point;
 * ``closed_on_target_but_failed``: it closed near the grasp point and still failed;
-* ``push_failed``: a failed push (its expert closes the gripper first, so the gripper says
-  nothing there).
+* a failed push (its expert closes the gripper first, so the gripper says nothing there),
+  by what the block did: ``push_untouched`` (it moved less than 1 cm), ``push_wrong_way``
+  (it ended behind its start), ``push_drifted`` (it slid 5 cm or more sideways, or left the
+  table), ``push_short`` (toward the goal, but less than the 8 cm that count).
 
 Prints JSON: the per-label counts per task, then every episode.
 """
@@ -37,6 +39,7 @@ import torch
 import mrest.envs  # noqa: F401  (MUJOCO_GL before mujoco)
 from mrest.checkpoints.identity import document_task_config, read_checkpoint
 from mrest.checkpoints.store import load_policy
+from mrest.envs.suites.coarse_tasks import PUSH_DISTANCE, push_direction
 from mrest.eval.rollout import run_episode as rollout_episode
 from mrest.eval.seeds import episode_seed
 from mrest.eval.suite_io import make_env, recorded_env
@@ -45,6 +48,8 @@ XY_TOLERANCE_M = 0.01
 Z_TOLERANCE_M = 0.015
 EARLY_TICKS = 30
 LAST_TICKS = 50
+UNTOUCHED_M = 0.01
+DRIFT_M = 0.05
 
 
 class KeypointTap:
@@ -70,7 +75,7 @@ class KeypointTap:
 def run_episode(env: Any, policy: Any, tap: KeypointTap, task: str, index: int, seed: int
                 ) -> dict[str, Any]:
     """One ``mrest eval`` rollout, with the simulator's state read before every action."""
-    hand, grips, kp_err = [], [], []
+    hand, grips, kp_err, obj = [], [], [], []
     close: dict[str, Any] | None = None
     tap.latest = None
 
@@ -86,6 +91,7 @@ def run_episode(env: Any, policy: Any, tap: KeypointTap, task: str, index: int, 
         if tap.latest is not None and len(kp_err) < EARLY_TICKS:
             kp_err.append(float(np.linalg.norm(tap.latest[0] - ps["object_pos"][:2])))
         hand.append((float(np.linalg.norm(off[:2])), float(np.linalg.norm(a[:3]))))
+        obj.append(np.asarray(ps["object_pos"], np.float64).copy())
         grips.append(g)
 
     result, _ = rollout_episode(env, policy, task, index, seed, on_action=on_action)
@@ -97,15 +103,32 @@ def run_episode(env: Any, policy: Any, tap: KeypointTap, task: str, index: int, 
            "final_xy_m": float(h[-1, 0]),
            "last_motion_m_per_tick": float(h[-LAST_TICKS:, 1].mean()),
            "closed_share": float(np.mean(np.asarray(grips) > 0))}
+    if task == "push":
+        row["push"] = push_outcome(env, obj)
     row["label"] = label(row, grips)
     return row
+
+
+def push_outcome(env: Any, obj: list[np.ndarray]) -> dict[str, float]:
+    """What the named block did: displacement toward the goal's side, sideways, its height."""
+    start, end = obj[0], obj[-1]
+    d = push_direction(env.unwrapped.episode)
+    return {"along_m": float((end[1] - start[1]) * d), "sideways_m": float(abs(end[0] - start[0])),
+            "moved_m": float(np.linalg.norm(end[:2] - start[:2])), "final_z_m": float(end[2])}
 
 
 def label(row: dict[str, Any], grips: list[float]) -> str:
     if row["success"]:
         return "success"
     if row["task"] == "push":  # its expert closes the gripper first and pushes with it
-        return "push_failed"
+        o = row["push"]
+        if o["moved_m"] < UNTOUCHED_M:
+            return "push_untouched"
+        if o["along_m"] < 0:
+            return "push_wrong_way"
+        if o["sideways_m"] >= DRIFT_M or o["final_z_m"] >= 0.02:
+            return "push_drifted"
+        return "push_short" if o["along_m"] < PUSH_DISTANCE else "push_failed_other"
     if grips and all(g > 0 for g in grips):
         return "closed_from_start"
     c = row["first_close"]
