@@ -50,3 +50,34 @@ def test_quickstart_collects_with_perturbation_bursts_by_default():
     plain = bursts_from_args(build_parser().parse_args(["collect", "--episodes", "1",
                                                         "--out", "x"]))
     assert (plain.rate_hz, plain.distance_m) == (0.0, 0.015)  # mrest collect stays plain
+
+
+def test_long_recipe_sets_its_sizes_and_given_flags_win():
+    from mrest.cli import build_parser
+    from mrest.quickstart import RECIPES, heldout_splits, recipe_config
+
+    long = recipe_config("long")
+    assert long.recipe == "long" and long.episodes == RECIPES["long"]["episodes"] > 600
+    assert heldout_splits(long) == ["heldout-visual", "heldout-geometry"]
+    assert recipe_config("quickstart") == QuickstartConfig()
+    assert recipe_config("long", episodes=30, epochs=None).episodes == 30
+    from mrest.quickstart import config_from_args
+
+    cfg = config_from_args(build_parser().parse_args(
+        ["quickstart", "--recipe", "long", "--epochs", "2", "--heldout-split", "none"]))
+    assert (cfg.recipe, cfg.epochs, cfg.heldout_split) == ("long", 2, None)
+    assert cfg.episodes == RECIPES["long"]["episodes"]
+    assert config_from_args(build_parser().parse_args(["quickstart"])) == QuickstartConfig()
+    own = config_from_args(build_parser().parse_args(["quickstart", "--epochs", "0"]))
+    assert own.epochs is None  # 0 = the preset's epochs
+
+
+def test_unknown_recipe_and_unknown_heldout_split_are_named(tmp_path):
+    from mrest.cli import UserError
+    from mrest.quickstart import recipe_config
+
+    with pytest.raises(UserError, match="--recipe 'huge' is unknown"):
+        recipe_config("huge")
+    with pytest.raises(UserError, match="'heldout-nope'"):
+        quickstart(QuickstartConfig(out=str(tmp_path / "qs"),
+                                    heldout_split="heldout-visual,heldout-nope"))

@@ -4,7 +4,9 @@ Steps: (0) find the frozen VLM (local CLIP weights if present, else the offline 
 backend, built once into the cache on first use -- timed apart from the rest), (1) collect
 expert demonstrations into the multi-rate store, (2) train the MResT policy, (3) evaluate it on
 the train split (and, optionally, a held-out split) with every stage at its own rate on the
-virtual clock, (4) write a report. Re-running with the same ``--out`` reuses finished steps
+virtual clock, (4) write a report. ``--recipe long`` runs the same steps at the size of the
+documented CPU recipe (more demonstrations and epochs, every split on enough test episodes to
+report). Re-running with the same ``--out`` reuses finished steps
 (a collected dataset of the right size, a finished training run); ``--fresh`` starts over.
 """
 
@@ -25,6 +27,8 @@ from mrest.envs.commands import add_burst_arguments, bursts_from_args
 class QuickstartConfig:
     """What the quickstart runs; the defaults fit ~15 minutes on a 2-core CPU."""
 
+    recipe: str = "quickstart"
+    """Which named size (``RECIPES``) these values started from (recorded in the summary)."""
     out: str = "mrest-quickstart"
     """Directory for every artifact (dataset, run, evaluation, report)."""
     episodes: int = 600
@@ -53,7 +57,7 @@ class QuickstartConfig:
     eval_episodes_per_task: int = 10
     """Evaluation rollouts per task on the train split."""
     heldout_split: str | None = "heldout-visual"
-    """Also evaluate on this held-out split (None = skip)."""
+    """Also evaluate on this held-out split, or these (comma-separated; None = skip)."""
     heldout_episodes_per_task: int = 4
     """Rollouts per task on the held-out split."""
     fresh: bool = False
@@ -62,29 +66,59 @@ class QuickstartConfig:
     """Extra training config overrides (``key=value``)."""
 
 
+RECIPES: dict[str, dict[str, Any]] = {
+    "quickstart": {},
+    # six epochs on 1200 demonstrations: the third epoch was worth 17 points and the sixth
+    # another 20 on 600 (docs/benchmarks.md); ~45 min of training on the 2-core box
+    "long": {"episodes": 1200, "epochs": 6, "eval_episodes_per_task": 50,
+             "heldout_split": "heldout-visual,heldout-geometry",
+             "heldout_episodes_per_task": 50},
+}
+"""Named sizes of the run: ``quickstart`` (the defaults, ~15 min on 2 cores) and ``long`` (the
+documented CPU recipe). Any flag given on the command line wins over the recipe."""
+
+
+def recipe_config(name: str, **given: Any) -> QuickstartConfig:
+    """The named recipe's config, with the ``given`` fields (those not None) over it."""
+    from mrest.errors import UserError
+
+    if name not in RECIPES:
+        raise UserError(f"--recipe {name!r} is unknown; choose from {', '.join(RECIPES)}")
+    fields = {**RECIPES[name], **{k: v for k, v in given.items() if v is not None}}
+    return QuickstartConfig(recipe=name, **fields)
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     d = QuickstartConfig()
     p = sub.add_parser(
         "quickstart", help="collect, train, evaluate and report on MT-Coarse (cpu preset)",
         description="End to end on MT-Coarse: expert demonstrations, MResT training with a "
                     "frozen VLM, multi-rate evaluation, report. Offline; ~15 min on 2 cores.")
+    p.add_argument("--recipe", default="quickstart", choices=tuple(RECIPES),
+                   help="quickstart: ~15 min on 2 cores (the defaults below); long: the "
+                        "documented CPU recipe (1200 demonstrations x 6 epochs, 50 test "
+                        "episodes per task on every split); flags given win over it")
     p.add_argument("--out", default=d.out, help="output directory (default: %(default)s)")
-    p.add_argument("--episodes", type=int, default=d.episodes, help="demonstrations to collect")
+    p.add_argument("--episodes", type=int, default=None,
+                   help=f"demonstrations to collect (default: {d.episodes})")
     p.add_argument("--workers", type=int, default=d.workers, help="worker processes")
     p.add_argument("--action-noise", type=float, default=d.action_noise,
                    help="DART noise injection while collecting (see mrest collect)")
     add_burst_arguments(p, d.bursts.rate_hz, d.bursts.distance_m)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--preset", default=d.preset, choices=("cpu", "paper"))
-    p.add_argument("--epochs", type=int, default=d.epochs,
-                   help="training epochs (default: %(default)s; 0 = the preset's)")
+    p.add_argument("--epochs", type=int, default=None,
+                   help=f"training epochs (default: {d.epochs}; 0 = the preset's)")
     p.add_argument("--no-target-token", action="store_true",
                    help="train the paper's architecture (no keypoint tokens or wrist "
                         "offset, no auxiliary keypoint loss)")
-    p.add_argument("--eval-episodes-per-task", type=int, default=d.eval_episodes_per_task)
-    p.add_argument("--heldout-split", default=d.heldout_split,
-                   help="held-out split to evaluate too ('none' to skip)")
-    p.add_argument("--heldout-episodes-per-task", type=int, default=d.heldout_episodes_per_task)
+    p.add_argument("--eval-episodes-per-task", type=int, default=None,
+                   help=f"default: {d.eval_episodes_per_task}")
+    p.add_argument("--heldout-split", default=None,
+                   help=f"held-out split(s) to evaluate too, comma-separated ('none' to skip; "
+                        f"default: {d.heldout_split})")
+    p.add_argument("--heldout-episodes-per-task", type=int, default=None,
+                   help=f"default: {d.heldout_episodes_per_task}")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="training config override (repeatable)")
     p.add_argument("--fresh", action="store_true", help="delete --out first")
@@ -92,19 +126,25 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    heldout = None if str(args.heldout_split).lower() == "none" else args.heldout_split
-    cfg = QuickstartConfig(out=args.out, episodes=args.episodes, workers=args.workers,
-                           action_noise=args.action_noise,
-                           bursts=bursts_from_args(args),
-                           seed=args.seed, preset=args.preset,
-                           epochs=args.epochs or None, target_token=not args.no_target_token,
-                           eval_episodes_per_task=args.eval_episodes_per_task,
-                           heldout_split=heldout,
-                           heldout_episodes_per_task=args.heldout_episodes_per_task,
-                           fresh=args.fresh, overrides=list(args.overrides))
-    summary = quickstart(cfg)
+    summary = quickstart(config_from_args(args))
     print_summary(summary)
     return 0
+
+
+def config_from_args(args: argparse.Namespace) -> QuickstartConfig:
+    """The run's config: the ``--recipe``'s values, with the flags given over them."""
+    cfg = recipe_config(args.recipe, out=args.out, episodes=args.episodes,
+                        workers=args.workers, action_noise=args.action_noise,
+                        bursts=bursts_from_args(args), seed=args.seed, preset=args.preset,
+                        target_token=not args.no_target_token,
+                        eval_episodes_per_task=args.eval_episodes_per_task,
+                        heldout_episodes_per_task=args.heldout_episodes_per_task,
+                        fresh=args.fresh, overrides=list(args.overrides))
+    if args.epochs is not None:
+        cfg.epochs = args.epochs or None  # 0 = the preset's
+    if args.heldout_split is not None:
+        cfg.heldout_split = None if args.heldout_split.lower() == "none" else args.heldout_split
+    return cfg
 
 
 def _say(msg: str) -> None:
@@ -128,9 +168,10 @@ def _validate(cfg: QuickstartConfig) -> None:
     if not (math.isfinite(cfg.action_noise) and cfg.action_noise >= 0):
         raise UserError(f"--action-noise must be a finite number >= 0, got {cfg.action_noise}")
     splits = [s for s in get_suite("coarse").splits if s != "train"]
-    if cfg.heldout_split is not None and cfg.heldout_split not in splits:
-        raise UserError(f"--heldout-split {cfg.heldout_split!r}: not a held-out split of "
-                        f"MT-Coarse; choose from {', '.join(splits)} or 'none'")
+    for split in heldout_splits(cfg):
+        if split not in splits:
+            raise UserError(f"--heldout-split {split!r}: not a held-out split of MT-Coarse; "
+                            f"choose from {', '.join(splits)} (comma-separated) or 'none'")
     try:
         apply_overrides(preset(cfg.preset), train_overrides(cfg))
     except ValueError as e:
@@ -171,10 +212,9 @@ def quickstart(cfg: QuickstartConfig) -> dict[str, Any]:
     ckpt = summary["train"]["checkpoint"]
     summary["eval"] = {"train": step_eval(cfg, ckpt, "train", cfg.eval_episodes_per_task,
                                           out / "eval" / "train", video=True)}
-    if cfg.heldout_split:
-        summary["eval"][cfg.heldout_split] = step_eval(
-            cfg, ckpt, cfg.heldout_split, cfg.heldout_episodes_per_task,
-            out / "eval" / cfg.heldout_split, video=False)
+    for split in heldout_splits(cfg):
+        summary["eval"][split] = step_eval(cfg, ckpt, split, cfg.heldout_episodes_per_task,
+                                           out / "eval" / split, video=False)
     timings["eval"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -186,6 +226,12 @@ def quickstart(cfg: QuickstartConfig) -> dict[str, Any]:
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
     summary["summary_path"] = str(out / "summary.json")
     return summary
+
+
+def heldout_splits(cfg: QuickstartConfig) -> list[str]:
+    """The held-out splits ``cfg`` evaluates, in order, each once."""
+    names = [s.strip() for s in (cfg.heldout_split or "").split(",") if s.strip()]
+    return list(dict.fromkeys(names))
 
 
 def step_vlm(preset_name: str, overrides: list[str]) -> dict[str, Any]:
