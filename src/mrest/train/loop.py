@@ -263,7 +263,8 @@ def _train(cfg: Config, data: str | Path, out: str | Path, ctx: DistContext, res
     params = policy.trainable_parameters()
     opt = make_optimizer(params, t.lr, t.weight_decay, fused=t.fused_adamw)
     sched = make_scheduler(opt, round(t.warmup_epochs * steps_per_epoch), total_steps)
-    ema = WeightEMA(params, t.ema_decay) if t.ema_decay > 0 else None
+    # rank 0 alone saves, so it alone keeps the average (the others get its weights via DDP)
+    ema = WeightEMA(params, t.ema_decay) if t.ema_decay > 0 and ctx.is_main else None
     ckpt_dir = out / "checkpoint"
     start_epoch, step = 0, 0
     history: list[dict[str, float]] = []
