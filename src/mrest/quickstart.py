@@ -68,8 +68,9 @@ class QuickstartConfig:
 
 RECIPES: dict[str, dict[str, Any]] = {
     "quickstart": {},
-    # six epochs on 1200 demonstrations: the third epoch was worth 17 points and the sixth
-    # another 20 on 600 (docs/benchmarks.md); ~45 min of training on the 2-core box
+    # twice the quickstart's demonstrations for twice its epochs: 82.7 % of validation
+    # episodes against 64.7 % for 600 x 6 and 44.7 % for 600 x 3 (docs/benchmarks.md);
+    # about 45 minutes of training on the 2-core box
     "long": {"episodes": 1200, "epochs": 6, "eval_episodes_per_task": 50,
              "heldout_split": "heldout-visual,heldout-geometry",
              "heldout_episodes_per_task": 50},
