@@ -20,7 +20,8 @@ Each episode gets one label:
 * a failed push (its expert closes the gripper first, so the gripper says nothing there),
   by what the block did: ``push_untouched`` (it moved less than 1 cm), ``push_wrong_way``
   (it ended behind its start), ``push_drifted`` (it slid 5 cm or more sideways, or left the
-  table), ``push_short`` (toward the goal, but less than the 8 cm that count).
+  table: the success rule's limits), ``push_short`` (toward the goal, but less than the 8 cm
+  that count), ``push_failed_other`` (none of these at the end).
 
 Prints JSON: the per-label counts per task, then every episode.
 """
@@ -39,7 +40,12 @@ import torch
 import mrest.envs  # noqa: F401  (MUJOCO_GL before mujoco)
 from mrest.checkpoints.identity import document_task_config, read_checkpoint
 from mrest.checkpoints.store import load_policy
-from mrest.envs.suites.coarse_tasks import PUSH_DISTANCE, push_direction
+from mrest.envs.suites.coarse_tasks import (
+    PUSH_DISTANCE,
+    PUSH_MAX_HEIGHT,
+    PUSH_MAX_SIDEWAYS,
+    push_direction,
+)
 from mrest.eval.rollout import run_episode as rollout_episode
 from mrest.eval.seeds import episode_seed
 from mrest.eval.suite_io import make_env, recorded_env
@@ -49,7 +55,6 @@ Z_TOLERANCE_M = 0.015
 EARLY_TICKS = 30
 LAST_TICKS = 50
 UNTOUCHED_M = 0.01
-DRIFT_M = 0.05
 
 
 class KeypointTap:
@@ -126,7 +131,7 @@ def label(row: dict[str, Any], grips: list[float]) -> str:
             return "push_untouched"
         if o["along_m"] < 0:
             return "push_wrong_way"
-        if o["sideways_m"] >= DRIFT_M or o["final_z_m"] >= 0.02:
+        if o["sideways_m"] >= PUSH_MAX_SIDEWAYS or o["final_z_m"] >= PUSH_MAX_HEIGHT:
             return "push_drifted"
         return "push_short" if o["along_m"] < PUSH_DISTANCE else "push_failed_other"
     if grips and all(g > 0 for g in grips):

@@ -59,7 +59,7 @@ class QuickstartConfig:
     heldout_split: str | None = "heldout-visual"
     """Also evaluate on this held-out split, or these (comma-separated; None = skip)."""
     heldout_episodes_per_task: int = 4
-    """Rollouts per task on the held-out split."""
+    """Rollouts per task on each held-out split."""
     fresh: bool = False
     """Delete ``out`` first instead of reusing finished steps."""
     overrides: list[str] = field(default_factory=list)

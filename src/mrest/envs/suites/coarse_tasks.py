@@ -22,6 +22,10 @@ PUSH_CATEGORIES: tuple[str, ...] = ("block",)
 """Only blocks are pushed: round and tall shapes roll or topple under a pushing gripper."""
 PUSH_DISTANCE = 0.08
 """Displacement (m) toward the named receptacle's side that counts as pushed."""
+PUSH_MAX_SIDEWAYS = 0.05
+"""A pushed block must stay within this (m) of its start across the push direction."""
+PUSH_MAX_HEIGHT = 0.02
+"""...and its bottom below this height (m): still sliding on the table."""
 
 TEMPLATES: dict[str, tuple[str, ...]] = {
     "pick_place/bin": ("put the {obj} in the bin", "place the {obj} in the bin",
@@ -232,7 +236,8 @@ def pushed_enough(episode: CoarseEpisode, obj_pos: np.ndarray) -> bool:
     """Whether the target slid ``PUSH_DISTANCE`` toward the goal's side, staying on the table."""
     x0, y0, _ = episode.placements[0].pose
     along = (obj_pos[1] - y0) * push_direction(episode)
-    return bool(along >= PUSH_DISTANCE and abs(obj_pos[0] - x0) < 0.05 and obj_pos[2] < 0.02)
+    return bool(along >= PUSH_DISTANCE and abs(obj_pos[0] - x0) < PUSH_MAX_SIDEWAYS
+                and obj_pos[2] < PUSH_MAX_HEIGHT)
 
 
 def in_receptacle(goal: str, centre: tuple[float, float], obj_pos: np.ndarray) -> bool:
