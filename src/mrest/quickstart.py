@@ -68,10 +68,10 @@ class QuickstartConfig:
 
 RECIPES: dict[str, dict[str, Any]] = {
     "quickstart": {},
-    # twice the quickstart's demonstrations for twice its epochs: 82.7 % of validation
-    # episodes against 64.7 % for 600 x 6 and 44.7 % for 600 x 3 (docs/benchmarks.md);
-    # about 45 minutes of training on the 2-core box
-    "long": {"episodes": 1200, "epochs": 6, "eval_episodes_per_task": 50,
+    # three times the quickstart's demonstrations for twice its epochs: 90.0 % of validation
+    # episodes against 82.7 % for 1200 x 6, 64.7 % for 600 x 6 and 44.7 % for 600 x 3
+    # (docs/benchmarks.md); about an hour of training on the 2-core box
+    "long": {"episodes": 1800, "epochs": 6, "eval_episodes_per_task": 50,
              "heldout_split": "heldout-visual,heldout-geometry",
              "heldout_episodes_per_task": 50},
 }
@@ -97,7 +97,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                     "frozen VLM, multi-rate evaluation, report. Offline; ~15 min on 2 cores.")
     p.add_argument("--recipe", default="quickstart", choices=tuple(RECIPES),
                    help="quickstart: ~15 min on 2 cores (the defaults below); long: the "
-                        "documented CPU recipe (1200 demonstrations x 6 epochs, 50 test "
+                        "documented CPU recipe (1800 demonstrations x 6 epochs, 50 test "
                         "episodes per task on every split); flags given win over it")
     p.add_argument("--out", default=d.out, help="output directory (default: %(default)s)")
     p.add_argument("--episodes", type=int, default=None,
