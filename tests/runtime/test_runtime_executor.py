@@ -147,3 +147,39 @@ def test_background_threads_can_be_deprioritised() -> None:
     assert seen == [min(3, 19 - os.getpriority(os.PRIO_PROCESS, 0))]
     assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == \
         os.getpriority(os.PRIO_PROCESS, 0)  # the calling thread is untouched
+
+
+@pytest.mark.parametrize("how", ["sigint", "interrupt"])
+def test_ctrl_c_or_interrupt_mid_run_stops_it_and_the_robot_holds(how) -> None:
+    """Ctrl-C reaches the run as a stop request, never as an exception inside its wait (that
+    once ended a run in RuntimeError: 'release unlocked lock'); the handler is put back."""
+    import os
+    import signal
+
+    # a shell without job control starts jobs with SIGINT ignored, and a run leaves an ignored
+    # SIGINT alone: give this process the terminal's default for the test
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        robot = make_robot()
+        ex_box: list[Executor] = []
+        handler_while_running: list[object] = []
+
+        def fault() -> None:
+            handler_while_running.append(signal.getsignal(signal.SIGINT))
+            if how == "sigint":
+                os.kill(os.getpid(), signal.SIGINT)
+            else:
+                ex_box[0].interrupt()
+
+        config = ExecutorConfig(watchdog=LENIENT)
+        ex = Executor(StagedConvNet(), robot, config)
+        ex_box.append(ex)
+        threading.Thread(target=_fault_once_running, args=(ex, 0.3, fault), daemon=True).start()
+        res = ex.run(30.0)
+        assert res.interrupted and res.trip is None
+        assert robot.held and res.duration_s < 10.0
+        # the run's own handler, not KeyboardInterrupt, took the signal
+        assert handler_while_running and handler_while_running[0] is not signal.default_int_handler
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, before)

@@ -23,9 +23,10 @@ natively. ``settings()["precision"]`` records the choice, why, the CPU model and
 from __future__ import annotations
 
 import contextlib
+import signal
 import sys
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,6 +45,9 @@ from mrest.runtime.watchdog import Trip, Watchdog, WatchdogConfig
 from mrest.schedule import num_ticks, tick_time_ns
 from mrest.stage_chain import override_chain, rate_changes
 from mrest.streams import StageSpec, StreamKind
+
+STOP_POLL_S = 0.05
+"""Longest the main loop waits before it looks again for an :meth:`Executor.interrupt`."""
 
 
 @dataclass(frozen=True)
@@ -151,6 +155,7 @@ class Executor:
         self.watchdog = Watchdog(self.config.watchdog, self.stepper.streams,
                                  self.config.required_streams, readers=stream_readers(stages))
         self._stop = threading.Event()
+        self._interrupted = False
         self._threads: list[threading.Thread] = []
         self._rt_applied = False
 
@@ -230,6 +235,27 @@ class Executor:
     def request_stop(self) -> None:
         self._stop.set()
 
+    def interrupt(self) -> None:
+        """Stop the run as Ctrl-C does (``RunResult.interrupted``). Safe in a signal handler:
+        it takes no lock (the handler runs on the main thread, which may hold the stop
+        event's); the main loop sees it within ``STOP_POLL_S``."""
+        self._interrupted = True
+
+    @contextlib.contextmanager
+    def _sigint_interrupts(self) -> Iterator[None]:
+        """Inside, Ctrl-C calls :meth:`interrupt` instead of raising KeyboardInterrupt: raised
+        inside ``Event.wait`` it can leave the event's lock released twice, and the run then
+        ended in RuntimeError without its metrics. A second Ctrl-C cannot cut the clean-up."""
+        if (threading.current_thread() is not threading.main_thread()
+                or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
+            yield  # handlers are set from the main thread; an ignored or custom one stays
+            return
+        old = signal.signal(signal.SIGINT, lambda signum, frame: self.interrupt())
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, old)
+
     def run(self, duration_s: float, on_status: StatusCallback | None = None) -> RunResult:
         """Run for ``duration_s`` (or until a trip / :meth:`request_stop` / Ctrl-C)."""
         old_switch = sys.getswitchinterval()
@@ -237,11 +263,15 @@ class Executor:
         end_ns = round(duration_s * 1e9)
         started = False
         heap = contextlib.ExitStack()
+        self._interrupted = False
         try:
+            heap.enter_context(self._sigint_interrupts())
             torch.set_num_threads(self.config.intra_op_threads)
             self.robot.prepare()
             self.warmup()
             heap.enter_context(frozen_heap())  # after warm-up: its allocations are long-lived too
+            if self._interrupted:  # Ctrl-C during the warm-up: the robot never starts
+                raise KeyboardInterrupt
             sys.setswitchinterval(self.config.gil_switch_interval_s)
             self.clock.restart()
             started = True
@@ -254,11 +284,14 @@ class Executor:
                                                   name="watchdog", daemon=True))
             for t in self._threads:
                 t.start()
-            while not self._stop.is_set() and self.clock.now_ns() < end_ns:
-                self._stop.wait(min(self.config.status_interval_s,
-                                    max(0.0, (end_ns - self.clock.now_ns()) / 1e9)))
-                if on_status is not None:
-                    on_status(self.clock.now_ns() / 1e9, self)
+            next_status_s = self.config.status_interval_s
+            while (not self._stop.is_set() and not self._interrupted
+                   and self.clock.now_ns() < end_ns):
+                self._stop.wait(min(STOP_POLL_S, max(0.0, (end_ns - self.clock.now_ns()) / 1e9)))
+                now_s = self.clock.now_ns() / 1e9
+                if on_status is not None and now_s >= next_status_s:
+                    on_status(now_s, self)
+                    next_status_s = now_s + self.config.status_interval_s
         except KeyboardInterrupt:
             interrupted = True
         finally:
@@ -273,7 +306,7 @@ class Executor:
         bufs = self.stepper.streams
         return RunResult(
             duration_s=elapsed, metrics=self.metrics, trip=self.watchdog.trip,
-            interrupted=interrupted,
+            interrupted=interrupted or self._interrupted,
             rejected_nonfinite={s: b.rejected_nonfinite for s, b in bufs.items()},
             rejected_out_of_order={s: b.rejected_out_of_order for s, b in bufs.items()},
             stages=self.stages, settings=self.settings(),

@@ -21,7 +21,7 @@ import math
 import signal
 import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from mrest.cli import UserError
@@ -120,9 +120,10 @@ def make_robot(args: argparse.Namespace, policy: Any) -> Any:
 
 
 @contextlib.contextmanager
-def sigterm_as_interrupt() -> Iterator[list[bool]]:
-    """Inside, SIGTERM (``kill``, systemd, docker stop) takes Ctrl-C's path: the robot holds,
-    threads join, metrics are written. Yields a list that becomes ``[True]`` once it came."""
+def sigterm_interrupts(interrupt: Callable[[], None]) -> Iterator[list[bool]]:
+    """Inside, SIGTERM (``kill``, systemd, docker stop) takes Ctrl-C's path through
+    ``interrupt`` (``Executor.interrupt``, safe in a handler): the robot holds, threads join,
+    metrics are written. Yields a list that becomes ``[True]`` once it came."""
     came: list[bool] = []
     if threading.current_thread() is not threading.main_thread():
         yield came  # signal handlers can only be set from the main thread
@@ -130,7 +131,7 @@ def sigterm_as_interrupt() -> Iterator[list[bool]]:
 
     def on_term(signum: int, frame: Any) -> None:
         came.append(True)
-        raise KeyboardInterrupt
+        interrupt()
 
     old = signal.signal(signal.SIGTERM, on_term)
     try:
@@ -233,7 +234,7 @@ def run(args: argparse.Namespace) -> int:
             last_line[0] = t_s
             print(line, file=sys.stderr, flush=True)
 
-    with sigterm_as_interrupt() as terminated:
+    with sigterm_interrupts(ex.interrupt) as terminated:
         result = ex.run(args.duration, on_status=status)
     if tty:
         print(file=sys.stderr)
