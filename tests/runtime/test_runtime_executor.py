@@ -149,37 +149,41 @@ def test_background_threads_can_be_deprioritised() -> None:
         os.getpriority(os.PRIO_PROCESS, 0)  # the calling thread is untouched
 
 
-@pytest.mark.parametrize("how", ["sigint", "interrupt"])
-def test_ctrl_c_or_interrupt_mid_run_stops_it_and_the_robot_holds(how) -> None:
-    """Ctrl-C reaches the run as a stop request, never as an exception inside its wait (that
-    once ended a run in RuntimeError: 'release unlocked lock'); the handler is put back."""
+@pytest.mark.parametrize("how", ["SIGINT", "SIGTERM", "interrupt"])
+def test_a_signal_or_interrupt_mid_run_stops_it_and_the_robot_holds(how) -> None:
+    """Ctrl-C and SIGTERM reach the run as a stop request, never as an exception inside its
+    wait (that once ended a run in RuntimeError: 'release unlocked lock'), and the run names
+    the signal; the handlers are put back."""
     import os
     import signal
 
     # a shell without job control starts jobs with SIGINT ignored, and a run leaves an ignored
-    # SIGINT alone: give this process the terminal's default for the test
-    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    # signal alone: give this process the defaults of a terminal for the test
+    defaults = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: signal.SIG_DFL}
+    before = {sig: signal.signal(sig, default) for sig, default in defaults.items()}
     try:
         robot = make_robot()
         ex_box: list[Executor] = []
-        handler_while_running: list[object] = []
+        handlers_while_running: list[dict] = []
 
         def fault() -> None:
-            handler_while_running.append(signal.getsignal(signal.SIGINT))
-            if how == "sigint":
-                os.kill(os.getpid(), signal.SIGINT)
-            else:
+            handlers_while_running.append({sig: signal.getsignal(sig) for sig in defaults})
+            if how == "interrupt":
                 ex_box[0].interrupt()
+            else:
+                os.kill(os.getpid(), getattr(signal, how))
 
-        config = ExecutorConfig(watchdog=LENIENT)
-        ex = Executor(StagedConvNet(), robot, config)
+        ex = Executor(StagedConvNet(), robot, ExecutorConfig(watchdog=LENIENT))
         ex_box.append(ex)
         threading.Thread(target=_fault_once_running, args=(ex, 0.3, fault), daemon=True).start()
         res = ex.run(30.0)
         assert res.interrupted and res.trip is None
         assert robot.held and res.duration_s < 10.0
-        # the run's own handler, not KeyboardInterrupt, took the signal
-        assert handler_while_running and handler_while_running[0] is not signal.default_int_handler
-        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+        assert ex.stop_signal == (None if how == "interrupt" else getattr(signal, how))
+        # the run's own handlers, not KeyboardInterrupt or the default, took the signals
+        assert handlers_while_running
+        assert all(handlers_while_running[0][sig] is not d for sig, d in defaults.items())
+        assert all(signal.getsignal(sig) is d for sig, d in defaults.items())
     finally:
-        signal.signal(signal.SIGINT, before)
+        for sig, old in before.items():
+            signal.signal(sig, old)

@@ -48,6 +48,8 @@ from mrest.streams import StageSpec, StreamKind
 
 STOP_POLL_S = 0.05
 """Longest the main loop waits before it looks again for an :meth:`Executor.interrupt`."""
+_STOP_SIGNAL_DEFAULTS = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: signal.SIG_DFL}
+"""The signals a run takes over while it runs, each only while it has Python's default."""
 
 
 @dataclass(frozen=True)
@@ -156,6 +158,8 @@ class Executor:
                                  self.config.required_streams, readers=stream_readers(stages))
         self._stop = threading.Event()
         self._interrupted = False
+        self.stop_signal: int | None = None
+        """The signal (SIGINT, SIGTERM) that interrupted the last run, if one did."""
         self._threads: list[threading.Thread] = []
         self._rt_applied = False
 
@@ -235,26 +239,32 @@ class Executor:
     def request_stop(self) -> None:
         self._stop.set()
 
-    def interrupt(self) -> None:
-        """Stop the run as Ctrl-C does (``RunResult.interrupted``). Safe in a signal handler:
-        it takes no lock (the handler runs on the main thread, which may hold the stop
-        event's); the main loop sees it within ``STOP_POLL_S``."""
+    def interrupt(self, signum: int | None = None) -> None:
+        """Stop the run as Ctrl-C does (``RunResult.interrupted``; ``stop_signal`` records the
+        first signal that asked). Safe in a signal handler: it takes no lock (the handler runs
+        on the main thread, which may hold the stop event's); the main loop sees it within
+        ``STOP_POLL_S``."""
+        if signum is not None and self.stop_signal is None:
+            self.stop_signal = signum
         self._interrupted = True
 
     @contextlib.contextmanager
-    def _sigint_interrupts(self) -> Iterator[None]:
-        """Inside, Ctrl-C calls :meth:`interrupt` instead of raising KeyboardInterrupt: raised
-        inside ``Event.wait`` it can leave the event's lock released twice, and the run then
-        ended in RuntimeError without its metrics. A second Ctrl-C cannot cut the clean-up."""
-        if (threading.current_thread() is not threading.main_thread()
-                or signal.getsignal(signal.SIGINT) is not signal.default_int_handler):
-            yield  # handlers are set from the main thread; an ignored or custom one stays
-            return
-        old = signal.signal(signal.SIGINT, lambda signum, frame: self.interrupt())
+    def _signals_interrupt(self) -> Iterator[None]:
+        """Inside, Ctrl-C (SIGINT) and SIGTERM (``kill``, systemd, docker stop) call
+        :meth:`interrupt` instead of raising KeyboardInterrupt or ending the process: raised
+        inside ``Event.wait`` the exception can leave the event's lock released twice, and the
+        run then ended in RuntimeError without its metrics. A second signal cannot cut the
+        clean-up. A signal that is ignored or has a handler of its own is left alone."""
+        taken: dict[int, Any] = {}
+        if threading.current_thread() is threading.main_thread():  # handlers live there only
+            for sig, default in _STOP_SIGNAL_DEFAULTS.items():
+                if signal.getsignal(sig) is default:
+                    taken[sig] = signal.signal(sig, lambda signum, frame: self.interrupt(signum))
         try:
             yield
         finally:
-            signal.signal(signal.SIGINT, old)
+            for sig, old in taken.items():
+                signal.signal(sig, old)
 
     def run(self, duration_s: float, on_status: StatusCallback | None = None) -> RunResult:
         """Run for ``duration_s`` (or until a trip / :meth:`request_stop` / Ctrl-C)."""
@@ -264,8 +274,9 @@ class Executor:
         started = False
         heap = contextlib.ExitStack()
         self._interrupted = False
+        self.stop_signal = None
         try:
-            heap.enter_context(self._sigint_interrupts())
+            heap.enter_context(self._signals_interrupt())
             torch.set_num_threads(self.config.intra_op_threads)
             self.robot.prepare()
             self.warmup()

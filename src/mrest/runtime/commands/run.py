@@ -15,13 +15,10 @@ held position), 130 on Ctrl-C (outputs are still written).
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import signal
 import sys
-import threading
-from collections.abc import Callable, Iterator
 from typing import Any
 
 from mrest.cli import UserError
@@ -119,27 +116,6 @@ def make_robot(args: argparse.Namespace, policy: Any) -> Any:
                                max_duration_s=args.duration + 5.0, rt_priority=sim_priority)
 
 
-@contextlib.contextmanager
-def sigterm_interrupts(interrupt: Callable[[], None]) -> Iterator[list[bool]]:
-    """Inside, SIGTERM (``kill``, systemd, docker stop) takes Ctrl-C's path through
-    ``interrupt`` (``Executor.interrupt``, safe in a handler): the robot holds, threads join,
-    metrics are written. Yields a list that becomes ``[True]`` once it came."""
-    came: list[bool] = []
-    if threading.current_thread() is not threading.main_thread():
-        yield came  # signal handlers can only be set from the main thread
-        return
-
-    def on_term(signum: int, frame: Any) -> None:
-        came.append(True)
-        interrupt()
-
-    old = signal.signal(signal.SIGTERM, on_term)
-    try:
-        yield came
-    finally:
-        signal.signal(signal.SIGTERM, old)
-
-
 def run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.duration) and args.duration > 0):
         raise UserError(f"--duration must be a finite number > 0, got {args.duration}")
@@ -234,8 +210,8 @@ def run(args: argparse.Namespace) -> int:
             last_line[0] = t_s
             print(line, file=sys.stderr, flush=True)
 
-    with sigterm_interrupts(ex.interrupt) as terminated:
-        result = ex.run(args.duration, on_status=status)
+    result = ex.run(args.duration, on_status=status)  # SIGINT and SIGTERM stop it cleanly
+    terminated = ex.stop_signal == signal.SIGTERM
     if tty:
         print(file=sys.stderr)
     summary = result.summary(per_action=True)
