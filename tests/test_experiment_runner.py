@@ -146,6 +146,30 @@ def test_the_paper_grid_parses():
         assert any(table in v.tables for v in spec.variants)
 
 
+def test_a_part_of_the_grid_can_be_chosen_by_suite_variant_and_seed(tmp_path, capsys):
+    from mrest.experiments.plan import all_cells
+    from mrest.experiments.spec import ExperimentError, load_spec, select_cells
+
+    spec = load_spec(REPO / "experiments" / "paper.toml")
+    part = select_cells(spec, suites=["dynamic"],
+                        variants=["single-rate-5hz", "MResT", "single-rate-20hz"], seeds=[1])
+    # the file's order, not the command line's; everything else as the file says
+    assert [c.id for c in all_cells(part)] == [
+        "MResT/dynamic/seed1", "single-rate-5hz/dynamic/seed1", "single-rate-20hz/dynamic/seed1"]
+    assert part.out == spec.out and part.eval == spec.eval and part.sets == spec.sets
+    assert select_cells(spec) == spec
+    for kw, match in [({"suites": ["dynamc"]}, r"no suite \['dynamc'\].*'dynamic'"),
+                      ({"variants": ["mrest"]}, r"no variant \['mrest'\].*'MResT'"),
+                      ({"seeds": [7]}, r"no training seed \[7\]")]:
+        with pytest.raises(ExperimentError, match=match):
+            select_cells(spec, **kw)
+    # from the command line, before any data is collected or anything is written
+    assert main(["experiment", "run", str(REPO / "experiments" / "paper.toml"), "--out",
+                 str(tmp_path / "exp"), "--suites", "dynamic", "--variants", "MResT,RT-2"]) == 2
+    assert "no variant ['RT-2']" in capsys.readouterr().err
+    assert not (tmp_path / "exp").exists()
+
+
 def test_bursts_enter_the_data_key_only_when_on():
     from dataclasses import asdict
 

@@ -4,7 +4,8 @@
     mrest experiment report experiments/paper.toml        # OUT/report.md and report.json
 
 Running again continues where a killed run stopped and skips finished cells
-(docs/experiments.md).
+(docs/experiments.md). ``--suites``, ``--variants`` and ``--train-seeds`` run a part of the grid
+into the same directory; the report always covers the whole file, with the cells done so far.
 """
 
 from __future__ import annotations
@@ -32,6 +33,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--out", default=None, help="output directory (default: the file's "
                    "[experiment] out)")
     r.add_argument("--no-report", action="store_true", help="do not write the report at the end")
+    r.add_argument("--suites", type=_names, default=None, metavar="A,B",
+                   help="run only these suites' cells (default: every suite of the file)")
+    r.add_argument("--variants", type=_names, default=None, metavar="A,B",
+                   help="run only these variants' cells (default: every variant)")
+    r.add_argument("--train-seeds", type=_seeds, default=None, metavar="0,1",
+                   help="run only these training seeds (default: the file's train_seeds)")
     r.set_defaults(func=run)
     t = verbs.add_parser("report", help="write OUT/report.md and report.json from the cells "
                          "done so far")
@@ -43,19 +50,35 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from mrest.cli import UserError
     from mrest.experiments.runner import run_experiment
-    from mrest.experiments.spec import load_spec
+    from mrest.experiments.spec import load_spec, select_cells
 
     if args.jobs < 1:
         raise UserError(f"--jobs must be >= 1, got {args.jobs}")
     spec = load_spec(args.file, args.out)
-    summary = run_experiment(spec, jobs=args.jobs, log=lambda m: print(m, flush=True))
+    part = select_cells(spec, args.suites, args.variants, args.train_seeds)
+    summary = run_experiment(part, jobs=args.jobs, log=lambda m: print(m, flush=True))
     print(f"{len(summary.ran)} cell(s) ran, {len(summary.skipped)} were done already, "
           f"{len(summary.failed)} failed")
     for cell, why in summary.failed.items():
         print(f"  FAILED {cell}: {why}")
     if not args.no_report:
-        write_report(spec)
+        write_report(spec)  # the whole file's tables: a part run fills in some of their cells
     return 1 if summary.failed else 0
+
+
+def _names(text: str) -> list[str]:
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected comma-separated names, got {text!r}")
+    return names
+
+
+def _seeds(text: str) -> list[int]:
+    try:
+        return [int(n) for n in _names(text)]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") \
+            from None
 
 
 def report(args: argparse.Namespace) -> int:

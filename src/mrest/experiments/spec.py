@@ -159,6 +159,28 @@ class ExperimentSpec:
         return next(v for v in self.variants if v.name == name)
 
 
+def select_cells(spec: ExperimentSpec, suites: list[str] | None = None,
+                 variants: list[str] | None = None,
+                 seeds: list[int] | None = None) -> ExperimentSpec:
+    """``spec`` narrowed to some suites, variants and training seeds (None keeps all), so one
+    file's grid can be run a part at a time into the same output directory; a name the file
+    does not declare raises :class:`ExperimentError` listing the ones it does."""
+    def pick(kind: str, want: list | None, have: tuple) -> tuple:
+        if want is None:
+            return have
+        names = [getattr(h, "name", h) for h in have]
+        bad = [w for w in want if w not in names]
+        if bad:
+            raise ExperimentError(f"{spec.source or 'experiment'}: no {kind} {bad}; the file "
+                                  f"has {names}")
+        return tuple(h for h in have if getattr(h, "name", h) in want)
+
+    return ExperimentSpec(**{**spec.__dict__,
+                             "suites": pick("suite", suites, spec.suites),
+                             "variants": pick("variant", variants, spec.variants),
+                             "train_seeds": pick("training seed", seeds, spec.train_seeds)})
+
+
 def load_spec(path: str | Path, out: str | None = None) -> ExperimentSpec:
     """Read and check an experiment file (``out`` replaces its ``experiment.out``)."""
     p = Path(path)
