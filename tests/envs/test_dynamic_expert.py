@@ -72,3 +72,22 @@ def test_slow_reaction_pushes_the_block_over(env):
     slow = [run_expert_episode(env, DynamicEnvExpert(update_hz=5.0), s) for s in range(4)]
     assert sum(e.success for e in slow) <= 2
     assert max(e.max_block_tilt_deg for e in slow) > 45.0  # toppled, not just tilted
+
+
+def test_episode_records_the_named_block_for_keypoint_labels_until_the_hand_touches_it(env):
+    from mrest.train.keypoint_labels import episode_keypoints
+
+    ep = run_expert_episode(env, make_expert(env), 1)
+    meta, lay = env.episode_meta(), env.layout
+    first, other = meta["objects"]
+    assert first["colour"] == lay.colours[lay.target] and first["colour"] in env.instruction
+    assert first["pose"][:2] == list(lay.block_xy[lay.target])
+    assert other["pose"][:2] == list(lay.block_xy[1 - lay.target])
+    touch_ns = meta["target_moved_ns"]
+    assert touch_ns is not None and touch_ns == round(ep.first_contact_s * 1e9)
+    kp = episode_keypoints(meta)
+    np.testing.assert_allclose(kp.xy[0], lay.block_xy[lay.target], atol=1e-6)
+    # the object label holds for images before the touch and not after; there is no goal
+    assert kp.at(np.array([0, touch_ns - 1, touch_ns]))[:, 0].tolist() == [True, True, False]
+    assert not kp.at(np.array([0]))[0, 1]
+    assert env.suite_metadata()["tcp_xy"] == {"stream": "proprio", "index": [0, 1]}

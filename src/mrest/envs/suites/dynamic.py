@@ -259,9 +259,22 @@ class DynamicEnv(MultiRateEnv):
 
     def episode_meta(self) -> dict[str, Any]:
         lay = self.layout
+        # ``objects`` (the named block first) and ``target_moved_ns`` in MT-Coarse's schema,
+        # for the training-only keypoint labels (mrest.train.keypoint_labels): a block stands
+        # still until the hand first touches it, so its start position holds for every image
+        # taken before that (a conservative bound: touching is not yet moving)
+        order = [lay.target, 1 - lay.target]
+        objects = [{"name": f"{lay.colours[i]} block", "colour": lay.colours[i],
+                    "pose": [*lay.block_xy[i], 0.0]} for i in order]
         return {**super().episode_meta(), "start_xy": list(lay.start_xy),
                 "block_xy": [list(b) for b in lay.block_xy], "colours": list(lay.colours),
-                "target": lay.target, "colour_names": sorted(COLOURS)}
+                "target": lay.target, "colour_names": sorted(COLOURS), "objects": objects,
+                "target_moved_ns": self._first_touch_ns}
+
+    def suite_metadata(self) -> dict[str, Any]:
+        # the grasp point's world (x, y) in proprio, which training relates to the named
+        # block (the turret camera's auxiliary offset label, mrest.train.data)
+        return {**super().suite_metadata(), "tcp_xy": {"stream": "proprio", "index": [0, 1]}}
 
     def close(self) -> None:
         if self._renderer is not None:
