@@ -79,6 +79,12 @@ def test_a_killed_grid_resumes_without_redoing_finished_cells(tmp_path, capsys):
     assert plan["config"]["policy"]["kind"] == "bcz" and plan["data"]["episodes"] == 2
     assert plan["code_revision"]["version"] and plan["data"]["bytes"] > 0
 
+    # each invocation has its entry: the killed one never finished, the resumed one did
+    runs = json.loads((tmp_path / "exp" / "experiment.json").read_text())["runs"]
+    assert len(runs) == 2 and "finished_at" not in runs[0]
+    assert runs[1]["summary"]["ran"] == ["BC-Z/coarse/seed0"]
+    assert runs[1]["cells"] == ["MResT/coarse/seed0", "BC-Z/coarse/seed0"]
+
     # the tables: every measured cell with its Wilson interval, both variants, both splits
     report = (tmp_path / "exp" / "report.md").read_text()
     main_table = report.split("## Main results")[1].split("##")[0]
@@ -168,6 +174,23 @@ def test_a_part_of_the_grid_can_be_chosen_by_suite_variant_and_seed(tmp_path, ca
                  str(tmp_path / "exp"), "--suites", "dynamic", "--variants", "MResT,RT-2"]) == 2
     assert "no variant ['RT-2']" in capsys.readouterr().err
     assert not (tmp_path / "exp").exists()
+
+
+def test_a_cell_another_process_is_running_is_left_to_it(tmp_path):
+    from mrest.experiments.cell import BUSY_EXIT, CellBusy, cell_lock, run_cell
+    from mrest.experiments.spec import ExperimentError
+
+    d = tmp_path / "cells" / "MResT" / "coarse" / "seed0"
+    with cell_lock(d):
+        with pytest.raises(CellBusy, match="being run by another process"):
+            run_cell(d)
+        rc = subprocess.run([sys.executable, "-m", "mrest.experiments.cell", str(d)],
+                            capture_output=True, text=True)
+        assert rc.returncode == BUSY_EXIT, rc.stdout + rc.stderr
+    # released with its holder: now the cell is only unplanned
+    with pytest.raises(ExperimentError, match="has no cell.json") as e:
+        run_cell(d)
+    assert not isinstance(e.value, CellBusy)
 
 
 def test_bursts_enter_the_data_key_only_when_on():

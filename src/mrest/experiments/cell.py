@@ -7,22 +7,63 @@ one job it calls :func:`run_cell` in-process. Each step is recorded in ``state.j
 finishes (:class:`mrest.experiments.cells.CellState`), so a killed cell continues at the step
 it was in: training resumes from its last checkpoint (``mrest.train``), evaluation reruns the
 split it was in. A split whose recorded settings match is not evaluated again.
+
+A cell runs under an exclusive lock on its ``.lock`` file, so two invocations whose selections
+overlap (``mrest experiment run --suites/--variants`` in two terminals) never train the same
+cell at once: the second is told the cell is busy (:class:`CellBusy`; exit code
+:data:`BUSY_EXIT` from its own process) and leaves it to the first. The lock goes with the
+process, so a killed run leaves nothing to clean up.
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
+import os
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from mrest.experiments.cells import PLAN, CellState, read_json
 from mrest.experiments.spec import ExperimentError
 
+LOCK = ".lock"
+BUSY_EXIT = 3
+"""Exit code of ``python -m mrest.experiments.cell`` when another process runs the cell."""
+
+
+class CellBusy(ExperimentError):
+    """The cell is being run by another process."""
+
+
+@contextlib.contextmanager
+def cell_lock(directory: Path) -> Iterator[None]:
+    """Hold the cell's exclusive lock, or raise :class:`CellBusy` at once."""
+    directory.mkdir(parents=True, exist_ok=True)
+    fd = os.open(directory / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise CellBusy(f"cell {directory} is being run by another process") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        yield
+    finally:
+        os.close(fd)
+
 
 def run_cell(directory: str | Path, log=print) -> dict[str, Any]:
-    """Do the steps of the cell planned in ``directory`` that are not done; its state."""
+    """Do the steps of the cell planned in ``directory`` that are not done; its state.
+    Raises :class:`CellBusy` if another process is running it."""
     d = Path(directory)
+    with cell_lock(d):
+        return _run_locked(d, log)
+
+
+def _run_locked(d: Path, log) -> dict[str, Any]:
     plan = read_json(d / PLAN)
     if plan is None:
         raise ExperimentError(f"{d} has no {PLAN}: plan it with mrest experiment run first")
@@ -101,7 +142,11 @@ def main(argv: list[str] | None = None) -> int:
     if len(args) != 1:
         print("usage: python -m mrest.experiments.cell CELL_DIR", file=sys.stderr)
         return 2
-    run_cell(args[0], log=lambda m: print(m, flush=True))
+    try:
+        run_cell(args[0], log=lambda m: print(m, flush=True))
+    except CellBusy as e:
+        print(e, flush=True)
+        return BUSY_EXIT
     return 0
 
 

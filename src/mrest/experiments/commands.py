@@ -56,8 +56,10 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--jobs must be >= 1, got {args.jobs}")
     spec = load_spec(args.file, args.out)
     part = select_cells(spec, args.suites, args.variants, args.train_seeds)
-    summary = run_experiment(part, jobs=args.jobs, log=lambda m: print(m, flush=True))
-    print(f"{len(summary.ran)} cell(s) ran, {len(summary.skipped)} were done already, "
+    summary = run_experiment(part, jobs=args.jobs, log=lambda m: print(m, flush=True),
+                             whole=spec)
+    busy = f"{len(summary.busy)} are being run by another invocation, " if summary.busy else ""
+    print(f"{len(summary.ran)} cell(s) ran, {len(summary.skipped)} were done already, {busy}"
           f"{len(summary.failed)} failed")
     for cell, why in summary.failed.items():
         print(f"  FAILED {cell}: {why}")

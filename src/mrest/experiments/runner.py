@@ -10,11 +10,15 @@
    returns the failures.
 
 ``OUT/experiment.json`` records the experiment file, the code revision of every invocation
-and its start and end.
+and its start and end; invocations that run parts of one grid side by side each add their own
+entry (the file is updated under a lock). A cell another invocation is running is left to it
+(:class:`mrest.experiments.cell.CellBusy`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
 import subprocess
 import sys
@@ -40,21 +44,28 @@ class RunSummary:
     """Cells that ran to the end now."""
     failed: dict[str, str] = field(default_factory=dict)
     """cell -> why it failed."""
+    busy: list[str] = field(default_factory=list)
+    """Cells another invocation was running (left to it)."""
 
 
 def data_cache(spec: ExperimentSpec) -> Path:
     return Path(spec.data_cache) if spec.data_cache else Path(spec.out) / "data"
 
 
-def run_experiment(spec: ExperimentSpec, jobs: int = 1, log=print) -> RunSummary:
-    """Run (or continue) every cell of ``spec``; see the module docstring."""
+def run_experiment(spec: ExperimentSpec, jobs: int = 1, log=print,
+                   whole: ExperimentSpec | None = None) -> RunSummary:
+    """Run (or continue) every cell of ``spec``; see the module docstring. ``whole`` is the
+    experiment file when ``spec`` is a part of it (:func:`mrest.experiments.spec.select_cells`),
+    which is what ``experiment.json`` records as the spec."""
     from mrest.experiments.data import prepare_data
     from mrest.experiments.plan import all_cells, plan_cell
     from mrest.outputs import claim_output_dir
 
     out = claim_output_dir(spec.out, KIND)
     revision = code_revision()
-    record = _start_record(out, spec, revision)
+    entry = {"started_at": now(), "pid": os.getpid(), "code_revision": revision,
+             "argv": list(sys.argv), "cells": [c.id for c in all_cells(spec)]}
+    _update_record(out, whole or spec, lambda runs: runs.append(entry))
     data = {s.name: prepare_data(s, data_cache(spec), log) for s in spec.suites}
     cells = all_cells(spec)
     for c in cells:
@@ -71,27 +82,47 @@ def run_experiment(spec: ExperimentSpec, jobs: int = 1, log=print) -> RunSummary
         _run_here(todo, out, summary, log)
     else:
         _run_processes(todo, out, jobs, summary, log)
-    record["runs"][-1].update(finished_at=now(), summary=asdict(summary))
-    write_json(out / "experiment.json", record)
+    done = {"finished_at": now(), "summary": asdict(summary)}
+
+    def finish(runs: list[dict]) -> None:
+        mine = [r for r in runs if (r.get("started_at"), r.get("pid")) ==
+                (entry["started_at"], entry["pid"])]
+        (mine[-1] if mine else runs[-1] if runs else entry).update(done)
+
+    _update_record(out, whole or spec, finish)
     return summary
 
 
-def _start_record(out: Path, spec: ExperimentSpec, revision: dict) -> dict:
-    record = read_json(out / "experiment.json") or {"name": spec.name, "runs": []}
-    record["spec"] = asdict(spec)
-    record["runs"].append({"started_at": now(), "code_revision": revision,
-                           "argv": list(sys.argv)})
-    write_json(out / "experiment.json", record)
-    return record
+def _update_record(out: Path, spec: ExperimentSpec, change) -> None:
+    """Read ``OUT/experiment.json``, record ``spec`` as the file's latest, ``change(runs)``,
+    write it back, all under a lock (two invocations may share the directory)."""
+    with _record_lock(out):
+        record = read_json(out / "experiment.json") or {"name": spec.name, "runs": []}
+        record["spec"] = asdict(spec)
+        change(record["runs"])
+        write_json(out / "experiment.json", record)
+
+
+@contextlib.contextmanager
+def _record_lock(out: Path):
+    fd = os.open(out / ".experiment.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)
 
 
 def _run_here(cells: list[Cell], out: Path, summary: RunSummary, log) -> None:
-    from mrest.experiments.cell import run_cell
+    from mrest.experiments.cell import CellBusy, run_cell
 
     for c in cells:
         try:
             run_cell(c.directory(out), log)
             summary.ran.append(c.id)
+        except CellBusy:
+            summary.busy.append(c.id)
+            log(f"cell {c.id}: another invocation is running it, leaving it to that one")
         except Exception as e:  # noqa: BLE001 - one failed cell must not stop the others
             summary.failed[c.id] = f"{type(e).__name__}: {e}"
             log(f"cell {c.id}: FAILED ({type(e).__name__}: {e})")
@@ -101,6 +132,8 @@ def _run_here(cells: list[Cell], out: Path, summary: RunSummary, log) -> None:
 def _run_processes(cells: list[Cell], out: Path, jobs: int, summary: RunSummary,
                    log) -> None:
     """Up to ``jobs`` cells at a time, each in its own process."""
+    from mrest.experiments.cell import BUSY_EXIT
+
     queue = list(cells)
     running: dict[str, tuple[subprocess.Popen, Cell]] = {}
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -122,6 +155,9 @@ def _run_processes(cells: list[Cell], out: Path, jobs: int, summary: RunSummary,
             if rc == 0 and CellState(c.directory(out)).done:
                 summary.ran.append(cid)
                 log(f"cell {cid}: done")
+            elif rc == BUSY_EXIT:
+                summary.busy.append(cid)
+                log(f"cell {cid}: another invocation is running it, leaving it to that one")
             else:
                 summary.failed[cid] = f"exit code {rc} (see {c.directory(out) / LOG})"
                 log(f"cell {cid}: FAILED, exit code {rc}; see {c.directory(out) / LOG}")
