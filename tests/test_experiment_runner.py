@@ -193,15 +193,18 @@ def test_a_cell_another_process_is_running_is_left_to_it(tmp_path):
     assert not isinstance(e.value, CellBusy)
 
 
-def test_bursts_enter_the_data_key_only_when_on():
+def test_the_data_key_holds_the_suite_version_and_bursts_only_when_on():
     from dataclasses import asdict
 
     from mrest.experiments.data import _identity
     from mrest.experiments.spec import CollectSpec
 
     plain = {"suite": "coarse", **asdict(CollectSpec(episodes=4, workers=2))}
+    from mrest.envs.suites import suite_version
+
     assert _identity(plain) == {"suite": "coarse", "episodes": 4, "seed": 0,
-                                "suite_preset": None, "action_noise": 0.0}  # as before bursts
+                                "suite_preset": None, "action_noise": 0.0,
+                                "suite_version": suite_version("coarse")}
     bursts = {"suite": "coarse", **asdict(CollectSpec(episodes=4, burst_rate=2.0))}
     assert _identity(bursts)["burst_rate"] == 2.0 and "burst_distance" in _identity(bursts)
 

@@ -104,8 +104,9 @@ def test_turret_sees_blocks_only_when_close_third_person_always_sees_scene(env):
         s = env.sim
         blocks = [s.block_pos(i) for i in range(2)]
         assert not any(_in_view(env, "turret", p) for p in blocks), seed
-        for p in [*blocks, s.ball_pos(), s.ee_pos(), np.array([0.3, 0.45, 0.4]),
-                  np.array([0.0, -0.45, 0.4])]:
+        x0, x1, y0, y1 = env.cfg.task.block_region  # every place a block can stand
+        region = [np.array([x, y, env.cfg.task.table_top]) for x in (x0, x1) for y in (y0, y1)]
+        for p in [*blocks, s.ball_pos(), s.ee_pos(), *region]:
             assert _in_view(env, "third_person", p), (seed, p)
     # near the grasp pose the target block is in the turret's view
     from mrest.envs.experts.dynamic_eval import DynamicEnvExpert
@@ -141,3 +142,38 @@ def test_splits_change_colours_and_block_size():
 def _colours(env: DynamicEnv, seed: int) -> tuple[str, ...]:
     env.reset(seed=seed)
     return env.layout.colours
+
+
+def _pixels_wide(env: DynamicEnv, camera: str, point: np.ndarray, width_m: float) -> float:
+    """How many pixels an object ``width_m`` wide at ``point`` spans (pinhole, square image)."""
+    m, d = env.sim.model, env.sim.data
+    cid = m.camera(camera).id
+    depth = -(d.cam_xmat[cid].reshape(3, 3).T @ (point - d.cam_xpos[cid]))[2]
+    focal_px = env.cfg.task.image_size[0] / 2 / np.tan(np.radians(m.cam_fovy[cid]) / 2)
+    return float(focal_px * width_m / depth)
+
+
+def test_the_camera_shows_the_blocks_large_enough_and_old_recordings_keep_their_view():
+    from dataclasses import asdict
+
+    from mrest.envs.robot.ballbot_task import THIRD_PERSON_POS, TABLE_VIEW_POS
+    from mrest.envs.suites import config_from_record
+
+    new = DynamicEnv(image_size=(96, 96))
+    record = asdict(new.cfg)
+    assert tuple(record["task"]["third_person_pos"]) == TABLE_VIEW_POS
+    del record["task"]["third_person_pos"], record["task"]["third_person_target"]
+    v1 = config_from_record("dynamic", record)  # a version-1 recording: no camera fields
+    assert v1.task.third_person_pos == THIRD_PERSON_POS
+    old = DynamicEnv(config=v1)
+    try:
+        for seed in range(5):
+            widths = []
+            for e in (new, old):
+                e.reset(seed=seed)
+                widths.append(min(_pixels_wide(e, "third_person", e.sim.block_pos(i),
+                                               2 * e.cfg.task.block_half[0]) for i in range(2)))
+            assert widths[0] >= 3.5 and widths[1] <= 2.0 and widths[0] > 2 * widths[1], widths
+    finally:
+        new.close()
+        old.close()

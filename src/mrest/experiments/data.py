@@ -1,7 +1,8 @@
 """Each suite's training data: an existing dataset, or demonstrations collected once and reused.
 
 A collected dataset lives in the data cache under ``SUITE-KEY``, where ``KEY`` hashes the
-collection spec (suite, episodes, seed, suite preset, action noise), beside a record
+collection spec (suite, episodes, seed, suite preset, action noise) and the suite's version
+(so a suite whose scene or streams changed is collected afresh), beside a record
 ``SUITE-KEY.json`` written once the collection finished. A later run (of this experiment or
 another with the same spec) reuses it; a collection killed midway is completed by appending
 (``mrest.envs.collect`` continues after the last recorded attempt, so the episodes are the ones
@@ -38,13 +39,15 @@ def dataset_record(path: Path, suite: str) -> dict[str, Any]:
 
 
 def _identity(spec: dict[str, Any]) -> dict[str, Any]:
-    """What the demonstrations depend on: not the worker count, and no burst fields when there
-    are no bursts (so caches made before bursts existed keep their keys)."""
+    """What the demonstrations depend on: the suite's version, not the worker count, and no
+    burst fields when there are no bursts."""
+    from mrest.envs.suites import suite_version
+
     out = {k: v for k, v in spec.items() if k != "workers"}
     if not out.get("burst_rate"):
         out.pop("burst_rate", None)
         out.pop("burst_distance", None)
-    return out
+    return {**out, "suite_version": suite_version(spec["suite"])}
 
 
 def prepare_data(suite: SuiteSpec, cache: Path, log=print) -> dict[str, Any]:

@@ -38,6 +38,20 @@ COLOURS: dict[str, tuple[float, float, float]] = {
 """Block colours by name; the train split uses red and blue, held-out ones the others."""
 
 
+THIRD_PERSON_POS = (-0.45, -2.05, 1.45)
+THIRD_PERSON_TARGET = (-0.5, 0.0, 0.55)
+"""Suite version 1's static camera: across the robot's path at the table from the side, so
+far that a 4 cm block is 2 pixels wide at 96 px (1 at the mini VLM's 64). The defaults of
+:class:`DynamicTaskConfig`, so recordings made before the camera was a setting rebuild with
+the view they were recorded with."""
+TABLE_VIEW_POS = (0.75, -0.25, 0.95)
+TABLE_VIEW_TARGET = (0.10, 0.0, 0.40)
+"""The suite's camera since version 2 (``mrest.envs.suites.dynamic``): from beyond the table,
+down across the block region towards the robot's approach, so a block is about 4 x 12 pixels
+at 96 px (2.5 times version 1's width), the whole region is in view, and the robot stays in
+view behind the blocks (nothing stands between the camera and them)."""
+
+
 @dataclass(frozen=True)
 class DynamicTaskConfig:
     """Scene, randomisation and timing of the dynamic pick-up task (SI units)."""
@@ -79,15 +93,16 @@ class DynamicTaskConfig:
     """Limit of each base velocity command component (m/s)."""
     image_size: tuple[int, int] = (96, 96)
     """(H, W) of the rendered camera images."""
+    third_person_pos: tuple[float, float, float] = THIRD_PERSON_POS
+    """World position of the static third-person camera (its field of view is 55 degrees)."""
+    third_person_target: tuple[float, float, float] = THIRD_PERSON_TARGET
+    """The point it looks at."""
     ball: BallbotConfig = field(default_factory=BallbotConfig)
     """Robot dimensions and limits."""
     balance: BalanceGains = field(default_factory=BalanceGains)
     """Balance controller weights."""
 
 
-THIRD_PERSON_POS = (-0.45, -2.05, 1.45)
-THIRD_PERSON_TARGET = (-0.5, 0.0, 0.55)
-"""The static camera looks across the robot's path at the table from the side."""
 
 
 def look_at_xyaxes(pos: tuple[float, ...], target: tuple[float, ...]) -> tuple[float, ...]:
@@ -126,7 +141,7 @@ def scene_xml(cfg: DynamicTaskConfig) -> str:
         for x in (0.03, td - 0.03)
         for y in (-tw / 2 + 0.03, tw / 2 - 0.03)
     )
-    cam_axes = _vec(look_at_xyaxes(THIRD_PERSON_POS, THIRD_PERSON_TARGET))
+    cam_axes = _vec(look_at_xyaxes(cfg.third_person_pos, cfg.third_person_target))
     return f"""
 <mujoco model="mrest_dynamic">
   <compiler angle="radian" autolimits="true"/>
@@ -151,7 +166,7 @@ def scene_xml(cfg: DynamicTaskConfig) -> str:
             size="{td / 2} {tw / 2} 0.02" material="table" contype="1" conaffinity="3"/>
       {legs}
     </body>
-    <camera name="third_person" pos="{_vec(THIRD_PERSON_POS)}"
+    <camera name="third_person" pos="{_vec(cfg.third_person_pos)}"
             xyaxes="{cam_axes}" fovy="55"/>{blocks}{robot["body"]}
   </worldbody>
   <tendon>{robot["tendon"]}

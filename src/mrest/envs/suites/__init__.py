@@ -78,6 +78,12 @@ def get_suite(name: str) -> SuiteInfo:
     return SUITES[name]
 
 
+def suite_version(suite: str) -> str:
+    """The version the suite's env records in its datasets (``suite_version``), without
+    building an env."""
+    return str(_load(get_suite(suite).env_entry).suite_version)
+
+
 def make_env(suite: str, **kwargs: Any):
     """Construct suite ``suite``'s env directly (no Gymnasium wrappers)."""
     return _load(get_suite(suite).env_entry)(**kwargs)

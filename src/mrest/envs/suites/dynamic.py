@@ -10,7 +10,8 @@ Streams (capture times are int64 ns of sim time from episode start):
 ==================  ===========  =======  ===============================================
 name                shape        rate     content
 ==================  ===========  =======  ===============================================
-third_person_rgb    (H, W, 3) u8 30 Hz    static camera that sees the table and the robot
+third_person_rgb    (H, W, 3) u8 30 Hz    static camera beyond the table: the blocks in
+                                          front, the approaching robot behind them
 turret_rgb          (H, W, 3) u8 30 Hz    first-person camera on the body, pitched so the
                                           blocks are out of view at the start
 force_torque        (6,) f32     250 Hz   wrist wrench in the wrist frame: fx fy fz tx ty tz
@@ -34,6 +35,8 @@ from mrest.envs.base import MultiRateEnv, action_stream_spec, suite_preset
 from mrest.envs.experts.dynamic_eval import DynamicEnvExpert
 from mrest.envs.robot.ballbot_task import (
     COLOURS,
+    TABLE_VIEW_POS,
+    TABLE_VIEW_TARGET,
     BallbotPickSim,
     DynamicTaskConfig,
     draw_layout,
@@ -98,8 +101,11 @@ def default_stages() -> tuple[StageSpec, ...]:
 class DynamicEnvConfig:
     """Options of the MT-Dynamic environment."""
 
-    task: DynamicTaskConfig = field(default_factory=DynamicTaskConfig)
-    """Scene, randomisation and robot parameters."""
+    task: DynamicTaskConfig = field(default_factory=lambda: DynamicTaskConfig(
+        third_person_pos=TABLE_VIEW_POS, third_person_target=TABLE_VIEW_TARGET))
+    """Scene, randomisation and robot parameters. The suite's camera is the table view
+    (version 2); a recording of version 1 has no camera fields, and rebuilds with
+    :class:`DynamicTaskConfig`'s own defaults: the side view it was made with."""
     control_hz: float = 75.0
     """Rate of ``step()``."""
     camera_hz: float = 30.0
@@ -126,7 +132,7 @@ class DynamicEnv(MultiRateEnv):
     """The MT-Dynamic Gymnasium environment (registered as ``mrest/Dynamic-v0``)."""
 
     suite_name = SUITE_NAME
-    suite_version = "1"
+    suite_version = "2"  # 2: the third-person camera looks across the blocks (TABLE_VIEW_POS)
     config_type = DynamicEnvConfig
 
     def __init__(self, preset: str = "small", task: str = TASKS[0], split: str = "train",
