@@ -156,7 +156,7 @@ def _pixels_wide(env: DynamicEnv, camera: str, point: np.ndarray, width_m: float
 def test_the_camera_shows_the_blocks_large_enough_and_old_recordings_keep_their_view():
     from dataclasses import asdict
 
-    from mrest.envs.robot.ballbot_task import THIRD_PERSON_POS, TABLE_VIEW_POS
+    from mrest.envs.robot.ballbot_task import TABLE_VIEW_POS, THIRD_PERSON_POS
     from mrest.envs.suites import config_from_record
 
     new = DynamicEnv(image_size=(96, 96))
