@@ -63,11 +63,11 @@ def run_experiment(spec: ExperimentSpec, jobs: int = 1, log=print,
 
     out = claim_output_dir(spec.out, KIND)
     revision = code_revision()
+    cells = all_cells(spec)
     entry = {"started_at": now(), "pid": os.getpid(), "code_revision": revision,
-             "argv": list(sys.argv), "cells": [c.id for c in all_cells(spec)]}
+             "argv": list(sys.argv), "cells": [c.id for c in cells]}
     _update_record(out, whole or spec, lambda runs: runs.append(entry))
     data = {s.name: prepare_data(s, data_cache(spec), log) for s in spec.suites}
-    cells = all_cells(spec)
     for c in cells:
         plan_cell(spec, c, out, data[c.suite], revision)
     summary = RunSummary()
