@@ -18,15 +18,12 @@ process, so a killed run leaves nothing to clean up.
 from __future__ import annotations
 
 import contextlib
-import fcntl
-import os
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from mrest.experiments.cells import PLAN, CellState, read_json
+from mrest.experiments.cells import PLAN, CellState, file_lock, read_json
 from mrest.experiments.spec import ExperimentError
 
 LOCK = ".lock"
@@ -38,21 +35,12 @@ class CellBusy(ExperimentError):
     """The cell is being run by another process."""
 
 
-@contextlib.contextmanager
-def cell_lock(directory: Path) -> Iterator[None]:
-    """Hold the cell's exclusive lock, or raise :class:`CellBusy` at once."""
+def cell_lock(directory: Path) -> contextlib.AbstractContextManager[None]:
+    """The cell's exclusive lock: entering raises :class:`CellBusy` at once if another
+    process holds it."""
     directory.mkdir(parents=True, exist_ok=True)
-    fd = os.open(directory / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            raise CellBusy(f"cell {directory} is being run by another process") from None
-        os.ftruncate(fd, 0)
-        os.write(fd, f"{os.getpid()}\n".encode())
-        yield
-    finally:
-        os.close(fd)
+    return file_lock(directory / LOCK, busy=lambda: CellBusy(
+        f"cell {directory} is being run by another process"))
 
 
 def run_cell(directory: str | Path, log=print) -> dict[str, Any]:

@@ -18,11 +18,14 @@ killed run leaves either the old or the new record, never a torn one.
 
 from __future__ import annotations
 
+import contextlib
 import datetime
+import fcntl
 import hashlib
 import json
 import os
 import subprocess
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -44,6 +47,22 @@ class Cell:
 
     def directory(self, out: Path) -> Path:
         return Path(out) / "cells" / self.variant / self.suite / f"seed{self.seed}"
+
+
+@contextlib.contextmanager
+def file_lock(path: Path, busy: Callable[[], Exception] | None = None) -> Iterator[None]:
+    """Hold an exclusive ``flock`` on ``path`` (created if missing) for the block: wait for
+    it, or with ``busy`` raise ``busy()`` at once when another process holds it. The lock
+    goes with the process, so a killed holder leaves nothing to clean up."""
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | (0 if busy is None else fcntl.LOCK_NB))
+        except BlockingIOError:
+            raise busy() from None
+        yield
+    finally:
+        os.close(fd)
 
 
 def canonical_sha(obj: Any) -> str:

@@ -17,8 +17,6 @@ entry (the file is updated under a lock). A cell another invocation is running i
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import os
 import subprocess
 import sys
@@ -27,7 +25,16 @@ import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from mrest.experiments.cells import LOG, Cell, CellState, code_revision, now, read_json, write_json
+from mrest.experiments.cells import (
+    LOG,
+    Cell,
+    CellState,
+    code_revision,
+    file_lock,
+    now,
+    read_json,
+    write_json,
+)
 from mrest.experiments.spec import ExperimentSpec
 
 KIND = "experiment"
@@ -85,9 +92,11 @@ def run_experiment(spec: ExperimentSpec, jobs: int = 1, log=print,
     done = {"finished_at": now(), "summary": asdict(summary)}
 
     def finish(runs: list[dict]) -> None:
-        mine = [r for r in runs if (r.get("started_at"), r.get("pid")) ==
-                (entry["started_at"], entry["pid"])]
-        (mine[-1] if mine else runs[-1] if runs else entry).update(done)
+        mine = next((r for r in runs if (r.get("started_at"), r.get("pid")) ==
+                     (entry["started_at"], entry["pid"])), None)
+        if mine is None:  # the record was deleted while this ran: start it again
+            runs.append(mine := entry)
+        mine.update(done)
 
     _update_record(out, whole or spec, finish)
     return summary
@@ -96,21 +105,11 @@ def run_experiment(spec: ExperimentSpec, jobs: int = 1, log=print,
 def _update_record(out: Path, spec: ExperimentSpec, change) -> None:
     """Read ``OUT/experiment.json``, record ``spec`` as the file's latest, ``change(runs)``,
     write it back, all under a lock (two invocations may share the directory)."""
-    with _record_lock(out):
+    with file_lock(out / ".experiment.lock"):
         record = read_json(out / "experiment.json") or {"name": spec.name, "runs": []}
         record["spec"] = asdict(spec)
         change(record["runs"])
         write_json(out / "experiment.json", record)
-
-
-@contextlib.contextmanager
-def _record_lock(out: Path):
-    fd = os.open(out / ".experiment.lock", os.O_RDWR | os.O_CREAT, 0o644)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX)
-        yield
-    finally:
-        os.close(fd)
 
 
 def _run_here(cells: list[Cell], out: Path, summary: RunSummary, log) -> None:
