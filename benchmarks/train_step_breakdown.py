@@ -28,9 +28,8 @@ import torch
 from mrest.configs import apply_overrides, preset
 from mrest.data.store import Dataset
 from mrest.models.factory import build_policy, policy_stages
-from mrest.train.data import TrainData
 from mrest.train.feature_cache import FeatureCache
-from mrest.train.loop import fit_to_data, train_step
+from mrest.train.loop import fit_to_data, policy_train_data, preload_images, train_step
 from mrest.train.optim import make_optimizer
 from train_throughput import vlm_for_cpu_preset
 
@@ -78,11 +77,10 @@ def main() -> None:
         policy = build_policy(cfg, ds.streams, policy_stages(cfg, ds.suite, ds.streams),
                               backbone=vlm, suite=ds.suite)
         use = ds.episodes_in_split("train")[:args.episodes] if args.episodes else None
-        tdata = TrainData(ds, policy.stages, episodes=use)
+        tdata = policy_train_data(ds, policy, episodes=use)
         fit_to_data(cfg, policy, tdata)  # normaliser, keypoint centre, loss weights
-        if cfg.train.preload_images_mib > 0:
-            tdata.preload_images([policy.wrist_stream, policy.tp_stream],
-                                 cfg.train.preload_images_mib * 2**20)
+        # both cameras: the naive arm reads third-person images, the cached arm does not
+        preload_images(cfg, policy, tdata, cache=None)
         cache = FeatureCache.open(Path(tmp) / "cache", ds, policy,
                                   tdata.third_person_frames(policy.tp_stream))
         policy.text_embedding(sorted({ds.episodes[e].instruction for e in tdata.episodes}))

@@ -33,9 +33,8 @@ from mrest.configs import apply_overrides, preset
 from mrest.data.store import Dataset
 from mrest.models.factory import build_policy, policy_stages
 from mrest.models.vlm import build_backbone
-from mrest.train.data import TrainData
 from mrest.train.feature_cache import FeatureCache
-from mrest.train.loop import fit_to_data, train_step
+from mrest.train.loop import fit_to_data, policy_train_data, preload_images, train_step
 from mrest.train.optim import make_optimizer
 
 
@@ -128,12 +127,11 @@ def main() -> None:
         use = None
         if args.data and args.episodes:
             use = ds.episodes_in_split("train")[:args.episodes]
-        tdata = TrainData(ds, policy.stages, episodes=use)
+        tdata = policy_train_data(ds, policy, episodes=use)
         fit_to_data(cfg, policy, tdata)  # normaliser, keypoint centre, loss weights
         t0 = time.perf_counter()
         # both cameras: the naive arm reads third-person images, the cached arm does not
-        preloaded = (cfg.train.preload_images_mib > 0 and tdata.preload_images(
-            [policy.wrist_stream, policy.tp_stream], cfg.train.preload_images_mib * 2**20))
+        preloaded = bool(preload_images(cfg, policy, tdata, cache=None))
         preload_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         frames = tdata.third_person_frames(policy.tp_stream)

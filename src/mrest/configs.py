@@ -86,6 +86,11 @@ class PolicyConfig:
     the head (not in the paper; mrest.models.keypoint)."""
     goal_token: bool = False
     """A second keypoint token for where the object must go (needs ``target_token``)."""
+    fusion_token_pool: int = 1
+    """Average-pool the third-person patch grid by this factor per side before the camera
+    fusion (after the keypoint tokens have read the full grid): the fusion runs at the mid
+    rate on every slow token, so 8 x 8 patches -> 4 x 4 cuts most of its cost. 1 = every
+    patch (the paper)."""
     wrist_keypoint: bool = False
     """Read the named object's (x, y) offset from the hand off the wrist CLS and give it to
     the head (supervised by ``train.keypoint_loss_weight``; not in the paper)."""
@@ -494,6 +499,7 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
     "policy.head_hidden": (1, math.inf, True),
     "policy.head_layers": (0, math.inf, True),
     "policy.action_chunk": (1, math.inf, True),
+    "policy.fusion_token_pool": (1, math.inf, True),
     "policy.chunk_decay": (-1e3, 1e3, True),
     "stages.rate_hz": (0.0, math.inf, False),
     "stages.single_rate_hz": (0.0, math.inf, False),

@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import torch
 
-from mrest.models.keypoint import KeypointHead, TargetToken, patch_grid
+from mrest.models.keypoint import (
+    KeypointHead,
+    TargetToken,
+    patch_grid,
+    pool_patches,
+    pooled_token_count,
+)
 
 
 def test_patch_grid_layouts():
@@ -13,6 +19,22 @@ def test_patch_grid_layouts():
     lead, g = patch_grid(50)          # CLIP ViT-B/32: CLS + 7x7
     assert lead == 1 and g.shape == (49, 2)
     assert g.min() > -1 and g.max() < 1
+
+
+def test_pool_patches_averages_grid_blocks_and_keeps_the_cls_token():
+    tok = torch.arange(64 * 2, dtype=torch.float32).reshape(1, 64, 2)   # 8x8, no CLS
+    out = pool_patches(tok, 2)
+    assert out.shape == (1, 16, 2) == (1, pooled_token_count(64, 2), 2)
+    # output (row 1, col 2) is the mean of input rows 2-3, cols 4-5
+    want = tok[0, [2 * 8 + 4, 2 * 8 + 5, 3 * 8 + 4, 3 * 8 + 5]].mean(0)
+    torch.testing.assert_close(out[0, 1 * 4 + 2], want)
+    clip = torch.randn(3, 50, 4)                 # CLIP ViT-B/32: CLS + 7x7 -> CLS + 4x4
+    out = pool_patches(clip, 2)
+    assert out.shape == (3, 17, 4) == (3, pooled_token_count(50, 2), 4)
+    assert torch.equal(out[:, 0], clip[:, 0])
+    # the last, narrower column averages only the patches that exist
+    torch.testing.assert_close(out[:, 1 + 3], clip[:, 1 + torch.tensor([6, 13])].mean(1))
+    assert torch.equal(pool_patches(clip, 1), clip) and pooled_token_count(50, 1) == 50
 
 
 def test_soft_argmax_points_at_the_scored_patch():

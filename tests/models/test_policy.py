@@ -25,7 +25,7 @@ INSTR = "pick up the red block"
 
 def make_policy(clip_dir, first_person="wrist_rgb", latency=(0.0, 0.0, 0.0), ft_window=1,
                 finetune=False, target_token=False, fast_text=False,
-                action_chunk=1, target_lead=None) -> MResTPolicy:
+                action_chunk=1, target_lead=None, fusion_token_pool=1) -> MResTPolicy:
     from dataclasses import replace
 
     from mrest.stage_chain import resolve_chain
@@ -38,7 +38,7 @@ def make_policy(clip_dir, first_person="wrist_rgb", latency=(0.0, 0.0, 0.0), ft_
     vlm = build_backbone("hf-clip", path=clip_dir)
     cfg = replace(tiny_policy_cfg(), ft_window=ft_window, target_token=target_token,
                   fast_text=fast_text, action_chunk=action_chunk,
-                  target_relative=target_lead is not None)
+                  target_relative=target_lead is not None, fusion_token_pool=fusion_token_pool)
     return MResTPolicy(cfg, streams, stages, vlm,
                        augment=tiny_augment(), finetune_vlm=finetune, target_lead=target_lead)
 
@@ -77,10 +77,13 @@ def test_implements_staged_policy_protocol(tiny_clip_dir):
     assert [s.name for s in p.stages] == ["slow", "mid", "fast"]
 
 
-@pytest.mark.parametrize("latency,target", [((0.0, 0.0, 0.0), False), ((0.12, 0.03, 0.0), False),
-                                            ((0.12, 0.03, 0.0), True)])
-def test_staged_with_caching_equals_monolithic(tiny_clip_dir, latency, target):
-    p = make_policy(tiny_clip_dir, latency=latency, ft_window=3, target_token=target).eval()
+@pytest.mark.parametrize("latency,target,pool", [((0.0, 0.0, 0.0), False, 1),
+                                                 ((0.12, 0.03, 0.0), False, 1),
+                                                 ((0.12, 0.03, 0.0), True, 1),
+                                                 ((0.12, 0.03, 0.0), True, 2)])
+def test_staged_with_caching_equals_monolithic(tiny_clip_dir, latency, target, pool):
+    p = make_policy(tiny_clip_dir, latency=latency, ft_window=3, target_token=target,
+                    fusion_token_pool=pool).eval()
     times, data = fake_episode(p.streams, seconds=0.8)
     t_end = int(0.8 * NS_PER_S)
     # staged: tick every stage at its rate on a virtual clock, cache outputs per tick
@@ -147,6 +150,25 @@ def test_missing_inputs_use_learned_embeddings_not_zeros(tiny_clip_dir):
         fi.stream_missing["force_torque"] = torch.tensor([[False]])
         a_zero = p.stage_forward("fast", fi)
     assert not torch.equal(a_missing, a_zero)
+
+
+def test_fusion_token_pool_shrinks_the_slow_output_but_not_the_keypoint_grid(tiny_clip_dir):
+    from mrest.models.keypoint import pooled_token_count
+
+    full = make_policy(tiny_clip_dir, target_token=True).eval()
+    pooled = make_policy(tiny_clip_dir, target_token=True, fusion_token_pool=2).eval()
+    n = full.backbone.num_tokens
+    assert pooled_token_count(n, 2) < n
+    si = StageInputs(streams={"third_person_rgb": torch.zeros(2, 1, 24, 24, 3,
+                                                              dtype=torch.uint8)},
+                     stream_missing={"third_person_rgb": torch.tensor([[True], [False]])},
+                     instruction=[INSTR, INSTR])
+    with torch.no_grad():
+        a, b = full.stage_forward("slow", si), pooled.stage_forward("slow", si)
+    assert a.shape[1] == n + 1 and b.shape[1] == pooled_token_count(n, 2) + 1
+    assert torch.equal(b[0], pooled.slow_missing[0])
+    # same weights (same seed): the keypoint token read the full grid in both
+    torch.testing.assert_close(a[1, -1], b[1, -1])
 
 
 def test_frozen_vlm_is_bit_identical_after_training_steps(tiny_clip_dir):

@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 KEYPOINT_NAMES: tuple[str, ...] = ("target", "goal")
@@ -36,6 +37,30 @@ def patch_grid(num_tokens: int) -> tuple[int, torch.Tensor]:
     # no grid layout known: positions along one axis
     c = (torch.arange(num_tokens, dtype=torch.float32) + 0.5) / num_tokens * 2 - 1
     return 0, torch.stack([c, torch.zeros_like(c)], dim=1)
+
+
+def pooled_token_count(num_tokens: int, pool: int) -> int:
+    """Tokens left after :func:`pool_patches` by ``pool`` (a grid side not divisible by it
+    keeps a last, narrower row and column)."""
+    lead, grid = patch_grid(num_tokens)
+    side = math.isqrt(len(grid))
+    if pool <= 1 or side * side != len(grid):
+        return num_tokens
+    return lead + math.ceil(side / pool) ** 2
+
+
+def pool_patches(tokens: torch.Tensor, pool: int) -> torch.Tensor:
+    """(B, N, W) tokens -> (B, N', W): the square patch grid average-pooled by ``pool`` per
+    side, leading tokens (CLIP's CLS) kept; unchanged when N has no square grid."""
+    n = tokens.shape[1]
+    lead, grid = patch_grid(n)
+    side = math.isqrt(len(grid))
+    if pool <= 1 or side * side != len(grid):
+        return tokens
+    b, _, w = tokens.shape
+    patches = tokens[:, lead:].transpose(1, 2).reshape(b, w, side, side)   # (B, W, S, S)
+    pooled = F.avg_pool2d(patches, pool, ceil_mode=True)                  # (B, W, S', S')
+    return torch.cat([tokens[:, :lead], pooled.flatten(2).transpose(1, 2)], dim=1)
 
 
 class TargetToken(nn.Module):

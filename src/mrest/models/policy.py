@@ -34,7 +34,13 @@ from mrest.data import augment as aug
 from mrest.models.film import FiLM
 from mrest.models.fusion import CameraFusion
 from mrest.models.head import ActionHead, VectorEmbed
-from mrest.models.keypoint import KeypointHead, TargetToken, masked_mean
+from mrest.models.keypoint import (
+    KeypointHead,
+    TargetToken,
+    masked_mean,
+    pool_patches,
+    pooled_token_count,
+)
 from mrest.models.normalize import Normalizer
 from mrest.models.vlm.base import VLMBackbone
 from mrest.models.wrist import WristEncoder
@@ -266,7 +272,9 @@ class MResTPolicy(nn.Module):
                              else None)
         if cfg.wrist_keypoint and self.wrist_stream is None:
             self.notes.append("policy.wrist_keypoint off: the chain reads no wrist camera")
-        n_slow = backbone.num_tokens + self.n_keypoints if self.tp_stream else 1
+        self.fusion_token_pool = int(cfg.fusion_token_pool)
+        n_slow = (pooled_token_count(backbone.num_tokens, self.fusion_token_pool)
+                  + self.n_keypoints if self.tp_stream else 1)
         self.slow_missing = nn.Parameter(torch.randn(1, n_slow, w) * 0.02)
         self.wrist = (WristEncoder(backbone.text_dim, w, cfg.wrist_image_size, cfg.wrist_widths,
                                    cfg.wrist_blocks, cfg.wrist_stem_pool)
@@ -411,9 +419,13 @@ class MResTPolicy(nn.Module):
             features = self.vlm_features(images, offsets)
         features = features.to(self.device).float()
         tokens = self.slow_adapter(features, text)                          # (B, N, W)
+        keypoints = None
         if self.target is not None:
             prior = self._grounding(features, text)                          # (B, N) | None
-            tokens = torch.cat([tokens, self.target(tokens, prior)], dim=1)  # (B, N + K, W)
+            keypoints = self.target(tokens, prior)                           # (B, K, W)
+        tokens = pool_patches(tokens, self.fusion_token_pool)                # (B, N', W)
+        if keypoints is not None:
+            tokens = torch.cat([tokens, keypoints], dim=1)                   # (B, N' + K, W)
         missing = inputs.stream_missing.get(self.tp_stream)
         return self._fill(tokens, None if missing is None else _last(missing), self.slow_missing)
 

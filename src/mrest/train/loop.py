@@ -12,7 +12,7 @@ from __future__ import annotations
 import contextlib
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -74,10 +74,19 @@ def setup(cfg: Config, data: str | Path, quiet: bool = True
     policy = build_policy(cfg, ds.streams, stages, backbone=backbone, suite=ds.suite)
     for note in policy.notes:
         _log(note, quiet)
-    tdata = TrainData(ds, policy.stages, split="train", action_chunk=policy.horizon,
-                      target_lead=policy.target_lead, roles=policy.roles)
+    tdata = policy_train_data(ds, policy)
     fit_to_data(cfg, policy, tdata)
     return ds, policy, vlm_build, tdata
+
+
+def policy_train_data(ds: Dataset, policy: Policy, split: str | None = "train",
+                      episodes: Sequence[int] | None = None) -> TrainData:
+    """The training rows ``policy`` learns from: its stages, chunk length, target lead and
+    camera roles (the throughput benchmarks build theirs here too, so they time what training
+    runs)."""
+    return TrainData(ds, policy.stages, split=split, episodes=episodes,
+                     action_chunk=policy.horizon, target_lead=policy.target_lead,
+                     roles=policy.roles)
 
 
 def fit_to_data(cfg: Config, policy: Policy, tdata: TrainData) -> None:
