@@ -100,10 +100,41 @@ def test_a_killed_grid_resumes_without_redoing_finished_cells(tmp_path, capsys):
         (v, s) for v in ("MResT", "BC-Z") for s in ("train", "heldout-visual")}
     assert {r["paper"] for r in doc["results"] if r["variant"] == "BC-Z"} == {41.5, None}
 
+    # a cell trained before the code gained a setting (at its default) stays valid
+    from mrest.experiments.cells import canonical_sha
+
+    plan = json.loads((first / "cell.json").read_text())
+    del plan["config"]["policy"]["fusion_token_pool"]
+    plan["config_sha"] = canonical_sha(plan["config"])
+    (first / "cell.json").write_text(json.dumps(plan))
+    state = json.loads((first / "state.json").read_text())
+    state["steps"]["train"]["config_sha"] = plan["config_sha"]
+    (first / "state.json").write_text(json.dumps(state))
+    assert main(["experiment", "run", str(f), "--no-report"]) == 0
+    assert "cell MResT/coarse/seed0: done already, skipping" in capsys.readouterr().out
+    assert ckpt.stat().st_mtime_ns == ckpt_mtime
+
     # a trained cell whose config the file changes is refused, not silently retrained
     f2 = tiny_grid(tmp_path, extra_sets='"train.lr=3e-4"')
     assert main(["experiment", "run", str(f2)]) == 2
     assert "was trained with another config" in capsys.readouterr().err
+
+
+def test_only_settings_added_at_their_default_keep_a_trained_config_valid():
+    from mrest.configs import apply_overrides, preset
+    from mrest.experiments.plan import only_new_fields_at_default
+
+    new = apply_overrides(preset("cpu"), ["train.epochs=3"]).to_dict()
+    old = json.loads(json.dumps(new))
+    del old["policy"]["fusion_token_pool"]
+    assert only_new_fields_at_default(old, new)
+    assert only_new_fields_at_default(json.loads(json.dumps(new)), new)
+    pooled = apply_overrides(preset("cpu"), ["train.epochs=3",
+                                             "policy.fusion_token_pool=2"]).to_dict()
+    assert not only_new_fields_at_default(old, pooled)  # the new setting changes the run
+    old["policy"]["width"] = 32
+    assert not only_new_fields_at_default(old, new)     # an old setting changed
+    assert not only_new_fields_at_default({}, new)
 
 
 def test_the_file_is_checked_entry_by_entry(tmp_path):

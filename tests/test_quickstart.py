@@ -72,6 +72,18 @@ def test_long_recipe_sets_its_sizes_and_given_flags_win():
     assert own.epochs is None  # 0 = the preset's epochs
 
 
+def test_each_recipe_trains_with_the_fusion_pooling_it_was_measured_with():
+    from mrest.configs import apply_overrides, preset
+    from mrest.quickstart import recipe_config, train_overrides
+
+    def pool(cfg):
+        return apply_overrides(preset("cpu"), train_overrides(cfg)).policy.fusion_token_pool
+
+    assert pool(recipe_config("quickstart")) == 2 and pool(recipe_config("long")) == 1
+    given = recipe_config("quickstart", overrides=["policy.fusion_token_pool=1"])
+    assert pool(given) == 1  # the user's --set wins
+
+
 def test_unknown_recipe_and_unknown_heldout_split_are_named(tmp_path):
     from mrest.cli import UserError
     from mrest.quickstart import recipe_config

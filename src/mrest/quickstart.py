@@ -47,8 +47,14 @@ class QuickstartConfig:
     """Seed of collection, training and evaluation."""
     preset: str = "cpu"
     """Training preset."""
-    epochs: int | None = 3
-    """Override of the preset's epochs (None = preset): ~6000 steps of 64 fit the budget."""
+    epochs: int | None = 4
+    """Override of the preset's epochs (None = preset): ~7500 steps of 64 fit the budget with
+    ``fusion_token_pool`` 2."""
+    fusion_token_pool: int = 2
+    """``policy.fusion_token_pool``: the 8 x 8 VLM patch grid pooled to 4 x 4 before the
+    camera fusion makes a step ~1.4x faster (the fusion runs on every slow token at the mid
+    rate), and on the same 600 demonstrations x 3 epochs solved 52.0 % of the validation
+    episodes against 44.7 % unpooled (docs/benchmarks.md); those steps buy a fourth epoch."""
     target_token: bool = True
     """Keypoint tokens for the named object and its goal and the wrist camera's estimate of
     the object's offset from the hand, trained with the auxiliary keypoint loss
@@ -71,7 +77,8 @@ RECIPES: dict[str, dict[str, Any]] = {
     # three times the quickstart's demonstrations for twice its epochs: 90.0 % of validation
     # episodes against 82.7 % for 1200 x 6, 64.7 % for 600 x 6 and 44.7 % for 600 x 3
     # (docs/benchmarks.md); about an hour of training on the 2-core box
-    "long": {"episodes": 1800, "epochs": 6, "eval_episodes_per_task": 50,
+    # (measured with every patch in the fusion: its figures are for fusion_token_pool 1)
+    "long": {"episodes": 1800, "epochs": 6, "fusion_token_pool": 1, "eval_episodes_per_task": 50,
              "heldout_split": "heldout-visual,heldout-geometry",
              "heldout_episodes_per_task": 50},
 }
@@ -290,7 +297,8 @@ def train_overrides(cfg: QuickstartConfig) -> list[str]:
     on = cfg.target_token
     overrides += [f"policy.target_token={str(on).lower()}", f"policy.goal_token={str(on).lower()}",
                   f"policy.wrist_keypoint={str(on).lower()}",
-                  f"train.keypoint_loss_weight={1.0 if on else 0.0}"]
+                  f"train.keypoint_loss_weight={1.0 if on else 0.0}",
+                  f"policy.fusion_token_pool={cfg.fusion_token_pool}"]
     return overrides + list(cfg.overrides)  # the user's --set comes last and wins
 
 
