@@ -32,13 +32,13 @@ import mrest.envs  # noqa: F401  (MUJOCO_GL before mujoco)
 from mrest.checkpoints.store import load_policy
 from mrest.data.store import Dataset
 from mrest.train.data import TrainData
+from mrest.train.loop import policy_train_data
 
 
 def fit_on(policy, data: str, max_episodes: int, near: int, batch: int = 256) -> dict:
     ds = Dataset.open(data, validate=False)
     eps = list(range(min(max_episodes, len(ds.episodes))))
-    td = TrainData(ds, policy.stages, split=None, episodes=eps, action_chunk=policy.horizon,
-                   target_lead=policy.target_lead)
+    td = policy_train_data(ds, policy, split=None, episodes=eps)
     items = np.concatenate(td.groups)
     mse, correct, total, near_ok, near_n = 0.0, 0, 0, 0, 0
     gi = policy.normalizer.discrete_gripper
