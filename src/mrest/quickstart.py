@@ -47,14 +47,14 @@ class QuickstartConfig:
     """Seed of collection, training and evaluation."""
     preset: str = "cpu"
     """Training preset."""
-    epochs: int | None = 4
-    """Override of the preset's epochs (None = preset): ~7500 steps of 64 fit the budget with
-    ``fusion_token_pool`` 2."""
+    epochs: int | None = 3
+    """Override of the preset's epochs (None = preset): ~5600 steps of 64 fit the budget (a
+    fourth epoch took the whole run to 16.2 min on the 2-core box)."""
     fusion_token_pool: int = 2
     """``policy.fusion_token_pool``: the 8 x 8 VLM patch grid pooled to 4 x 4 before the
     camera fusion makes a step ~1.4x faster (the fusion runs on every slow token at the mid
     rate), and on the same 600 demonstrations x 3 epochs solved 52.0 % of the validation
-    episodes against 44.7 % unpooled (docs/benchmarks.md); those steps buy a fourth epoch."""
+    episodes against 44.7 % unpooled (docs/benchmarks.md)."""
     target_token: bool = True
     """Keypoint tokens for the named object and its goal and the wrist camera's estimate of
     the object's offset from the hand, trained with the auxiliary keypoint loss
