@@ -362,6 +362,18 @@ PRESETS = ("paper", "cpu")
 
 # --- overrides ----------------------------------------------------------------------------
 
+def flat_fields(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """A config dict (``Config.to_dict()`` or as a JSON file stores it) as dotted field ->
+    value, tuples as lists, so a live config and a stored one compare field by field."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(flat_fields(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = list(v) if isinstance(v, tuple) else v
+    return out
+
+
 def dataclass_from_dict(cls: type, d: dict[str, Any]) -> Any:
     """An instance of dataclass ``cls`` from its ``asdict`` form (e.g. JSON): nested
     dataclasses rebuilt, lists turned back into tuples where the field is a tuple, unknown keys

@@ -12,7 +12,6 @@ change what a resumed cell trains with.
 
 from __future__ import annotations
 
-import json
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -73,31 +72,16 @@ def data_sha(data: dict[str, Any]) -> str:
     return canonical_sha({k: data.get(k) for k in ("path", "episodes", "bytes")})
 
 
-def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
-def _as_json(d: dict[str, Any]) -> dict[str, Any]:
-    """As a plan file stores it (tuples as lists)."""
-    return json.loads(json.dumps(d, default=str))
-
-
 def only_new_fields_at_default(old: dict[str, Any], new: dict[str, Any]) -> bool:
     """Whether config ``new`` differs from ``old`` only by settings ``old`` lacks, each at its
     class default: a field added to the code later, whose default is the earlier behaviour
     (the project's rule for new settings), leaves a trained cell valid."""
-    from mrest.configs import Config
+    from mrest.configs import Config, flat_fields
 
-    a, b = _flat(_as_json(old)), _flat(_as_json(new))
+    a, b = flat_fields(old), flat_fields(new)
     if not a or any(k not in b or b[k] != v for k, v in a.items()):
         return False
-    defaults = _flat(_as_json(Config().to_dict()))
+    defaults = flat_fields(Config().to_dict())
     return all(k in defaults and defaults[k] == v for k, v in b.items() if k not in a)
 
 

@@ -21,7 +21,7 @@ import numpy as np
 import torch
 
 from mrest.checkpoints.store import find_checkpoint, load_resume_state, save_checkpoint
-from mrest.configs import Config
+from mrest.configs import Config, flat_fields
 from mrest.data.store import Dataset
 from mrest.errors import ConfigError
 from mrest.models.factory import build_policy, build_vlm, policy_stages
@@ -399,16 +399,6 @@ def check_device(device: str) -> None:
                           "device(s)")
 
 
-def _flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flat(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = list(v) if isinstance(v, tuple) else v
-    return out
-
-
 def check_resume(out: Path, cfg: Config, data: str | Path) -> None:
     """Refuse to resume the run in ``out`` on another dataset or with a config it cannot
     continue (:data:`RESUME_MAY_CHANGE` lists what may change), naming the difference."""
@@ -425,14 +415,14 @@ def check_resume(out: Path, cfg: Config, data: str | Path) -> None:
         raise CheckpointError(f"--out {str(out)!r} holds a run trained on dataset {old_data!r}, "
                               f"not {str(Path(data).resolve())!r}; {hint}")
     try:
-        old = _flat(Config.from_dict(doc.get("config", {})).to_dict())
+        old = flat_fields(Config.from_dict(doc.get("config", {})).to_dict())
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"cannot resume {str(out)!r}: its config is unreadable ({e}); "
                               f"{hint}") from None
-    new = _flat(cfg.to_dict())
+    new = flat_fields(cfg.to_dict())
     # a field the run's own config does not record was added to mrest after it trained; its
     # value then is whatever the preset gives now (a new section's sizes), not a change
-    recorded = set(_flat(doc.get("config", {})))
+    recorded = set(flat_fields(doc.get("config", {})))
     diffs = [f"{k}: {old.get(k)!r} -> {new[k]!r}" for k in sorted(new)
              if k not in RESUME_MAY_CHANGE and k in recorded and old.get(k) != new[k]]
     if diffs:
