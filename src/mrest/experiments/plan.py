@@ -104,7 +104,9 @@ def plan_cell(spec: ExperimentSpec, cell: Cell, out: Path, data: dict[str, Any],
             and trained.get("config_sha") == old.get("config_sha")
             and trained.get("data_sha") == old.get("data_sha") == plan["data_sha"]
             and only_new_fields_at_default(old.get("config") or {}, config)):
-        return old  # trained before the code gained a setting that changes nothing here
+        # trained before the code gained a setting that changes nothing here: keep the config
+        # it trained with (the evaluation settings still follow the file)
+        plan.update({k: old[k] for k in ("config", "config_sha", "overrides")})
     if trained is not None and (trained.get("config_sha"), trained.get("data_sha")) != \
             (plan["config_sha"], plan["data_sha"]):
         raise ExperimentError(
