@@ -53,8 +53,8 @@ class QuickstartConfig:
     fusion_token_pool: int = 2
     """``policy.fusion_token_pool``: the 8 x 8 VLM patch grid pooled to 4 x 4 before the
     camera fusion makes a step ~1.4x faster (the fusion runs on every slow token at the mid
-    rate), and on the same 600 demonstrations x 3 epochs solved 52.0 % of the validation
-    episodes against 44.7 % unpooled (docs/benchmarks.md)."""
+    rate) with no measurable change in success: 46.0 against 44.0 % of 300 test episodes
+    over two training seeds on the same 600 demonstrations x 3 epochs (docs/benchmarks.md)."""
     target_token: bool = True
     """Keypoint tokens for the named object and its goal and the wrist camera's estimate of
     the object's offset from the hand, trained with the auxiliary keypoint loss

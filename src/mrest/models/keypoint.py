@@ -39,25 +39,29 @@ def patch_grid(num_tokens: int) -> tuple[int, torch.Tensor]:
     return 0, torch.stack([c, torch.zeros_like(c)], dim=1)
 
 
+def _square_grid(num_tokens: int) -> tuple[int, int] | None:
+    """(leading tokens, grid side) when ``num_tokens`` has a square patch grid, else None."""
+    lead, grid = patch_grid(num_tokens)
+    side = math.isqrt(len(grid))
+    return (lead, side) if side * side == len(grid) else None
+
+
 def pooled_token_count(num_tokens: int, pool: int) -> int:
     """Tokens left after :func:`pool_patches` by ``pool`` (a grid side not divisible by it
     keeps a last, narrower row and column)."""
-    lead, grid = patch_grid(num_tokens)
-    side = math.isqrt(len(grid))
-    if pool <= 1 or side * side != len(grid):
+    sq = _square_grid(num_tokens)
+    if pool <= 1 or sq is None:
         return num_tokens
-    return lead + math.ceil(side / pool) ** 2
+    return sq[0] + math.ceil(sq[1] / pool) ** 2
 
 
 def pool_patches(tokens: torch.Tensor, pool: int) -> torch.Tensor:
     """(B, N, W) tokens -> (B, N', W): the square patch grid average-pooled by ``pool`` per
     side, leading tokens (CLIP's CLS) kept; unchanged when N has no square grid."""
-    n = tokens.shape[1]
-    lead, grid = patch_grid(n)
-    side = math.isqrt(len(grid))
-    if pool <= 1 or side * side != len(grid):
+    sq = _square_grid(tokens.shape[1])
+    if pool <= 1 or sq is None:
         return tokens
-    b, _, w = tokens.shape
+    (lead, side), (b, _, w) = sq, tokens.shape
     patches = tokens[:, lead:].transpose(1, 2).reshape(b, w, side, side)   # (B, W, S, S)
     pooled = F.avg_pool2d(patches, pool, ceil_mode=True)                  # (B, W, S', S')
     return torch.cat([tokens[:, :lead], pooled.flatten(2).transpose(1, 2)], dim=1)
