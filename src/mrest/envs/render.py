@@ -44,6 +44,7 @@ def configure_fast_visuals(spec: mujoco.MjSpec, width: int, height: int | None =
 
 
 def _gl_context(size: int) -> Any:
+    """The process's GL context (at least ``size`` px a side), made current on this thread."""
     global _GL_CONTEXT, _GL_SIZE
     if _GL_CONTEXT is None or size > _GL_SIZE:
         if _GL_CONTEXT is not None:
@@ -96,7 +97,7 @@ class MultiCameraRenderer:
             raise ValueError(f"views need a {total_w}x{max_h} offscreen buffer; the model has "
                              f"{self.model.vis.global_.offwidth}x"
                              f"{self.model.vis.global_.offheight} (configure_fast_visuals)")
-        _gl_context(max(total_w, max_h)).make_current()
+        _gl_context(max(total_w, max_h))  # makes it current (once: each call costs)
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._ctx)
         x = 0
         rects = []

@@ -150,7 +150,7 @@ class CorpusRenderer:
         m.geom_rgba[self._floor] = (*view.floor_rgb, 1.0)
 
     def _draw(self, segment: bool) -> np.ndarray:
-        _gl_context(self.size).make_current()
+        _gl_context(self.size)  # makes it current
         mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._ctx)
         flags = self._scene.flags
         flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
