@@ -1,0 +1,179 @@
+"""Where a trained policy fails on MT-Precise: rollouts with the simulator's privileged state.
+
+    python benchmarks/precise_failure_modes.py --checkpoint RUN [--episodes-per-task 10]
+        [--tasks insert_peg,shape_sort] [--split train] [--seed-set validation]
+
+Rolls out the policy exactly as ``mrest eval`` does (every stage at its own rate on the virtual
+clock, the scene drawn as the training data was, the same episode seeds) and reads the
+simulator beside it -- the policy never sees that. Per episode: the first "close" command
+(past halfway from the expert's pre-grasp opening, itself a positive command, to fully closed)
+and where the hand was then against the grasp point, when both finger pads first touched the
+held object, how far the object ever rose, and, for the two placing tasks (``insert_peg``: the
+ring onto the named peg; ``shape_sort``: the piece into its hole), how close the carried
+object's centre came to the goal axis (per-axis error, the success rule's measure), where it
+ended, and whether the gripper opened after the grasp. Each episode gets one label, the first that
+applies:
+
+* ``success``;
+* ``closed_from_start``: the command was "close" from the first tick on and never opened;
+* ``never_closed``: the gripper command never switched to close;
+* ``closed_off_target``: it closed more than 1 cm beside or 1.5 cm above the grasp point (the
+  MT-Coarse reader's tolerances);
+* ``not_grasped``: closed near the grasp point, but the two pads never touched the object
+  together;
+* ``not_lifted``: grasped, and the object never rose 1 cm (``usb_out``: the stick was
+  grasped and not pulled out far enough; ``pick_lift``: never the 10 cm the rule asks);
+* ``dropped``: ``pick_lift`` only: lifted high enough, not held at the end;
+* ``never_over_goal``: carried, and its centre never came within 1 cm of the goal axis;
+* ``misaligned``: within 1 cm, never within the fit's clearance + 2 mm (the success rule's
+  tolerance);
+* ``aligned_not_seated``: aligned within that tolerance while carried and still not seated
+  at the end (jammed on the fit's top, or let go of too early).
+
+Prints JSON: the per-label counts per task, then every episode.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+import mrest.envs  # noqa: F401  (MUJOCO_GL before mujoco)
+from mrest.checkpoints.identity import document_task_config, read_checkpoint
+from mrest.checkpoints.store import load_policy
+from mrest.envs.experts.precise import CLOSE, PreciseExpertConfig, grip_for_width
+from mrest.envs.suites.precise_fixtures import LIFT_HEIGHT, SUCCESS_XY_TOL
+from mrest.eval.rollout import run_episode as rollout_episode
+from mrest.eval.seeds import episode_seed
+from mrest.eval.suite_io import make_env, recorded_env
+
+XY_TOLERANCE_M = 0.01
+Z_TOLERANCE_M = 0.015
+LIFTED_M = 0.01
+NEAR_GOAL_M = 0.01
+OBJECT_KEY = {"insert_peg": "ring_pos", "pick_lift": "object_pos", "shape_sort": "piece_pos",
+              "usb_out": "usb_pos"}
+"""The privileged-state entry holding the held object's position, per task."""
+GOAL_KEY = {"insert_peg": "peg_xy", "shape_sort": "hole_xy"}
+"""The goal axis (x, y) of the placing tasks."""
+GRIP = 3
+"""Index of the gripper command in the action (-1 open ... 1 closed), as MT-Coarse."""
+FINGER_ROOM = PreciseExpertConfig().finger_room
+
+
+def close_threshold(grasp_width: float) -> float:
+    """Gripper command halfway between the expert's pre-grasp opening and closed."""
+    return 0.5 * (grip_for_width(grasp_width + 2 * FINGER_ROOM) + CLOSE)
+
+
+def run_episode(env: Any, policy: Any, task: str, index: int, seed: int) -> dict[str, Any]:
+    """One ``mrest eval`` rollout, with the simulator's state read before every action."""
+    grips: list[float] = []
+    obj: list[np.ndarray] = []
+    both_touch: list[bool] = []
+    goal_err: list[float] = []
+    close: dict[str, Any] | None = None
+    state: dict[str, Any] = {}
+
+    def on_action(env: Any, action: Any) -> None:
+        nonlocal close, state
+        a = np.asarray(action, np.float32).reshape(-1)
+        state = env.unwrapped.privileged_state()
+        off = state["tcp"] - state["grasp_point"]                # (3,) hand - grasp point
+        g = float(a[GRIP]) - close_threshold(float(state["grasp_width"]))  # > 0: closing
+        if close is None and g > 0 and (not grips or grips[-1] <= 0):
+            close = {"tick": len(grips), "xy_m": float(np.linalg.norm(off[:2])),
+                     "above_m": float(off[2])}
+        pos = np.asarray(state[OBJECT_KEY[task]], np.float64).copy()
+        if task in GOAL_KEY:
+            goal_err.append(float(np.abs(pos[:2] - state[GOAL_KEY[task]]).max()))
+        obj.append(pos)
+        both_touch.append(bool(state["touching"][0] and state["touching"][1]))
+        grips.append(g)
+
+    result, _ = rollout_episode(env, policy, task, index, seed, on_action=on_action)
+    rise = np.asarray([p[2] - obj[0][2] for p in obj])
+    grasped = [i for i, t in enumerate(both_touch) if t]
+    row: dict[str, Any] = {
+        "task": task, "seed": int(seed), "instruction": result.instruction,
+        "success": result.success, "ticks": len(grips), "first_close": close,
+        "grasp_tick": grasped[0] if grasped else None,
+        "max_rise_m": float(rise.max()), "final_rise_m": float(rise[-1]),
+        "held_at_end": both_touch[-1], "closed_from_start": all(g > 0 for g in grips),
+        "opened_after_grasp": bool(grasped and any(g <= 0 for g in grips[grasped[0]:]))}
+    if task in GOAL_KEY:
+        carried = [e for e, r in zip(goal_err, rise, strict=True) if r > LIFTED_M]
+        row["closest_carried_goal_m"] = min(carried) if carried else None
+        row["final_goal_m"] = goal_err[-1]
+        row["fit_tolerance_m"] = float(state["clearance"]) + SUCCESS_XY_TOL
+    if task == "usb_out":
+        row["final_slide_m"] = float(state["slide"])
+    row["label"] = label(row)
+    return row
+
+
+def label(row: dict[str, Any]) -> str:
+    """The first label of the module docstring that applies."""
+    if row["success"]:
+        return "success"
+    if row["closed_from_start"]:
+        return "closed_from_start"
+    c = row["first_close"]
+    if c is None:
+        return "never_closed"
+    if c["xy_m"] > XY_TOLERANCE_M or c["above_m"] > Z_TOLERANCE_M:
+        return "closed_off_target"
+    if row["grasp_tick"] is None:
+        return "not_grasped"
+    task = row["task"]
+    if task == "usb_out" or row["max_rise_m"] < (LIFT_HEIGHT if task == "pick_lift"
+                                                 else LIFTED_M):
+        return "not_lifted"
+    if task == "pick_lift":
+        return "dropped"
+    near = row["closest_carried_goal_m"]
+    if near is None or near > NEAR_GOAL_M:
+        return "never_over_goal"
+    if near > row["fit_tolerance_m"]:
+        return "misaligned"
+    return "aligned_not_seated"
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--checkpoint", required=True, help="run or checkpoint directory")
+    p.add_argument("--episodes-per-task", type=int, default=10)
+    p.add_argument("--tasks", default="insert_peg,shape_sort")
+    p.add_argument("--split", default="train")
+    p.add_argument("--seed", type=int, default=0, help="evaluation seed (as mrest eval --seed)")
+    p.add_argument("--seed-set", default="validation", choices=("validation", "test"))
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    policy = load_policy(args.checkpoint)
+    task_config = document_task_config(read_checkpoint(Path(args.checkpoint))[1])
+    env_kwargs = recorded_env("precise", task_config)
+    rows = []
+    for task in args.tasks.split(","):
+        env = make_env("precise", task, args.split, env_kwargs)
+        for i in range(args.episodes_per_task):
+            rows.append(run_episode(env, policy, task, i,
+                                    episode_seed(args.seed, task, i, args.seed_set)))
+        env.close()
+    counts: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
+    for r in rows:
+        counts[r["task"]][r["label"]] += 1
+        counts["all"][r["label"]] += 1
+    print(json.dumps({"checkpoint": args.checkpoint, "split": args.split,
+                      "seed_set": args.seed_set,
+                      "labels": {k: dict(v) for k, v in counts.items()}, "episodes": rows},
+                     indent=1, default=float))
+
+
+if __name__ == "__main__":
+    main()
