@@ -5,7 +5,9 @@
 
 Rolls out the policy exactly as ``mrest eval`` does (every stage at its own rate on the virtual
 clock, the scene drawn as the training data was, the same episode seeds) and reads the
-simulator beside it -- the policy never sees that. Per episode: the first "close" command
+simulator beside it -- the policy never sees that. Per episode: the keypoint token's error on
+the held object over the first 30 control ticks (when the policy has keypoint tokens; the
+label is the object's position, its centre, not the grasp point), the first "close" command
 (past halfway from the expert's pre-grasp opening, itself a positive command, to fully closed)
 and where the hand was then against the grasp point, when both finger pads first touched the
 held object, how far the object ever rose, and, for the two placing tasks (``insert_peg``: the
@@ -45,6 +47,9 @@ import numpy as np
 import torch
 
 import mrest.envs  # noqa: F401  (MUJOCO_GL before mujoco)
+
+# run as a script, this directory is on sys.path: the keypoint tap is MT-Coarse's
+from coarse_failure_modes import EARLY_TICKS, KeypointTap  # noqa: E402  (after mrest.envs)
 from mrest.checkpoints.identity import document_task_config, read_checkpoint
 from mrest.checkpoints.store import load_policy
 from mrest.envs.experts.precise import CLOSE, PreciseExpertConfig, grip_for_width
@@ -72,8 +77,11 @@ def close_threshold(grasp_width: float) -> float:
     return 0.5 * (grip_for_width(grasp_width + 2 * FINGER_ROOM) + CLOSE)
 
 
-def run_episode(env: Any, policy: Any, task: str, index: int, seed: int) -> dict[str, Any]:
+def run_episode(env: Any, policy: Any, tap: KeypointTap, task: str, index: int, seed: int
+                ) -> dict[str, Any]:
     """One ``mrest eval`` rollout, with the simulator's state read before every action."""
+    tap.latest = None
+    kp_err: list[float] = []
     grips: list[float] = []
     obj: list[np.ndarray] = []
     both_touch: list[bool] = []
@@ -91,6 +99,8 @@ def run_episode(env: Any, policy: Any, task: str, index: int, seed: int) -> dict
             close = {"tick": len(grips), "xy_m": float(np.linalg.norm(off[:2])),
                      "above_m": float(off[2])}
         pos = np.asarray(state[OBJECT_KEY[task]], np.float64).copy()
+        if tap.latest is not None and len(kp_err) < EARLY_TICKS:
+            kp_err.append(float(np.linalg.norm(tap.latest[0] - pos[:2])))
         if task in GOAL_KEY:
             goal_err.append(float(np.abs(pos[:2] - state[GOAL_KEY[task]]).max()))
         obj.append(pos)
@@ -102,7 +112,9 @@ def run_episode(env: Any, policy: Any, task: str, index: int, seed: int) -> dict
     grasped = [i for i, t in enumerate(both_touch) if t]
     row: dict[str, Any] = {
         "task": task, "seed": int(seed), "instruction": result.instruction,
-        "success": result.success, "ticks": len(grips), "first_close": close,
+        "success": result.success, "ticks": len(grips),
+        "keypoint_object_error_m": float(np.median(kp_err)) if kp_err else None,
+        "first_close": close,
         "grasp_tick": grasped[0] if grasped else None,
         "max_rise_m": float(rise.max()), "final_rise_m": float(rise[-1]),
         "held_at_end": both_touch[-1], "closed_from_start": all(g > 0 for g in grips),
@@ -158,11 +170,12 @@ def main() -> None:
     policy = load_policy(args.checkpoint)
     task_config = document_task_config(read_checkpoint(Path(args.checkpoint))[1])
     env_kwargs = recorded_env("precise", task_config)
+    tap = KeypointTap(policy)
     rows = []
     for task in args.tasks.split(","):
         env = make_env("precise", task, args.split, env_kwargs)
         for i in range(args.episodes_per_task):
-            rows.append(run_episode(env, policy, task, i,
+            rows.append(run_episode(env, policy, tap, task, i,
                                     episode_seed(args.seed, task, i, args.seed_set)))
         env.close()
     counts: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
