@@ -1,7 +1,7 @@
 """Where a trained policy fails on MT-Coarse: rollouts with the simulator's privileged state.
 
     python benchmarks/coarse_failure_modes.py --checkpoint RUN [--episodes-per-task 10]
-        [--tasks pick_place,pick_up,push] [--split train]
+        [--tasks pick_place,pick_up,push] [--split train] [--seed-set validation]
 
 Rolls out the policy exactly as ``mrest eval`` does (every stage at its own rate on the virtual
 clock, the scene drawn as the training data was, the same episode seeds), and reads the
@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import collections
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -144,32 +145,46 @@ def label(row: dict[str, Any], grips: list[float]) -> str:
     return "closed_on_target_but_failed"
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+def rollout_args(description: str, tasks: str) -> argparse.Namespace:
+    """The command line the MT-Coarse and MT-Precise readers share."""
+    p = argparse.ArgumentParser(description=description)
     p.add_argument("--checkpoint", required=True, help="run or checkpoint directory")
     p.add_argument("--episodes-per-task", type=int, default=10)
-    p.add_argument("--tasks", default="pick_place,pick_up,push")
+    p.add_argument("--tasks", default=tasks)
     p.add_argument("--split", default="train")
     p.add_argument("--seed", type=int, default=0, help="evaluation seed (as mrest eval --seed)")
-    args = p.parse_args()
+    p.add_argument("--seed-set", default="validation", choices=("validation", "test"))
+    return p.parse_args()
+
+
+def rollout_report(suite: str, args: argparse.Namespace,
+                   run_one: Callable[[Any, Any, KeypointTap, str, int, int], dict[str, Any]]
+                   ) -> dict[str, Any]:
+    """``run_one(env, policy, tap, task, index, seed)`` over ``args.episodes_per_task`` seeded
+    episodes of each task -> the JSON report: label counts per task and overall, every row."""
     torch.set_num_threads(1)
     policy = load_policy(args.checkpoint)
     task_config = document_task_config(read_checkpoint(Path(args.checkpoint))[1])
-    env_kwargs = recorded_env("coarse", task_config)
+    env_kwargs = recorded_env(suite, task_config)
     tap = KeypointTap(policy)
     rows = []
     for task in args.tasks.split(","):
-        env = make_env("coarse", task, args.split, env_kwargs)
+        env = make_env(suite, task, args.split, env_kwargs)
         for i in range(args.episodes_per_task):
-            rows.append(run_episode(env, policy, tap, task, i, episode_seed(args.seed, task, i)))
+            seed = episode_seed(args.seed, task, i, args.seed_set)
+            rows.append(run_one(env, policy, tap, task, i, seed))
         env.close()
     counts: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
     for r in rows:
         counts[r["task"]][r["label"]] += 1
         counts["all"][r["label"]] += 1
-    print(json.dumps({"checkpoint": args.checkpoint, "split": args.split,
-                      "labels": {k: dict(v) for k, v in counts.items()}, "episodes": rows},
-                     indent=1))
+    return {"checkpoint": args.checkpoint, "split": args.split, "seed_set": args.seed_set,
+            "labels": {k: dict(v) for k, v in counts.items()}, "episodes": rows}
+
+
+def main() -> None:
+    args = rollout_args(__doc__.split("\n\n")[0], "pick_place,pick_up,push")
+    print(json.dumps(rollout_report("coarse", args, run_episode), indent=1))
 
 
 if __name__ == "__main__":

@@ -37,26 +37,23 @@ Prints JSON: the per-label counts per task, then every episode.
 
 from __future__ import annotations
 
-import argparse
-import collections
 import json
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 import mrest.envs  # noqa: F401  (MUJOCO_GL before mujoco)
 
 # run as a script, this directory is on sys.path: the keypoint tap is MT-Coarse's
-from coarse_failure_modes import EARLY_TICKS, KeypointTap  # noqa: E402  (after mrest.envs)
-from mrest.checkpoints.identity import document_task_config, read_checkpoint
-from mrest.checkpoints.store import load_policy
+from coarse_failure_modes import (  # noqa: E402  (after mrest.envs)
+    EARLY_TICKS,
+    KeypointTap,
+    rollout_args,
+    rollout_report,
+)
 from mrest.envs.experts.precise import CLOSE, PreciseExpertConfig, grip_for_width
 from mrest.envs.suites.precise_fixtures import LIFT_HEIGHT, SUCCESS_XY_TOL
 from mrest.eval.rollout import run_episode as rollout_episode
-from mrest.eval.seeds import episode_seed
-from mrest.eval.suite_io import make_env, recorded_env
 
 XY_TOLERANCE_M = 0.01
 Z_TOLERANCE_M = 0.015
@@ -158,34 +155,8 @@ def label(row: dict[str, Any]) -> str:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--checkpoint", required=True, help="run or checkpoint directory")
-    p.add_argument("--episodes-per-task", type=int, default=10)
-    p.add_argument("--tasks", default="insert_peg,shape_sort")
-    p.add_argument("--split", default="train")
-    p.add_argument("--seed", type=int, default=0, help="evaluation seed (as mrest eval --seed)")
-    p.add_argument("--seed-set", default="validation", choices=("validation", "test"))
-    args = p.parse_args()
-    torch.set_num_threads(1)
-    policy = load_policy(args.checkpoint)
-    task_config = document_task_config(read_checkpoint(Path(args.checkpoint))[1])
-    env_kwargs = recorded_env("precise", task_config)
-    tap = KeypointTap(policy)
-    rows = []
-    for task in args.tasks.split(","):
-        env = make_env("precise", task, args.split, env_kwargs)
-        for i in range(args.episodes_per_task):
-            rows.append(run_episode(env, policy, tap, task, i,
-                                    episode_seed(args.seed, task, i, args.seed_set)))
-        env.close()
-    counts: dict[str, collections.Counter] = collections.defaultdict(collections.Counter)
-    for r in rows:
-        counts[r["task"]][r["label"]] += 1
-        counts["all"][r["label"]] += 1
-    print(json.dumps({"checkpoint": args.checkpoint, "split": args.split,
-                      "seed_set": args.seed_set,
-                      "labels": {k: dict(v) for k, v in counts.items()}, "episodes": rows},
-                     indent=1, default=float))
+    args = rollout_args(__doc__.split("\n\n")[0], "insert_peg,shape_sort")
+    print(json.dumps(rollout_report("precise", args, run_episode), indent=1, default=float))
 
 
 if __name__ == "__main__":
