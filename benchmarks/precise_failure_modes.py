@@ -44,9 +44,12 @@ import numpy as np
 
 import mrest.envs  # noqa: F401  (MUJOCO_GL before mujoco)
 
-# run as a script, this directory is on sys.path: the keypoint tap is MT-Coarse's
+# run as a script, this directory is on sys.path: the keypoint tap, the close tolerances and
+# the rollout loop are MT-Coarse's
 from coarse_failure_modes import (  # noqa: E402  (after mrest.envs)
     EARLY_TICKS,
+    XY_TOLERANCE_M,
+    Z_TOLERANCE_M,
     KeypointTap,
     rollout_args,
     rollout_report,
@@ -55,8 +58,6 @@ from mrest.envs.experts.precise import CLOSE, PreciseExpertConfig, grip_for_widt
 from mrest.envs.suites.precise_fixtures import LIFT_HEIGHT, SUCCESS_XY_TOL
 from mrest.eval.rollout import run_episode as rollout_episode
 
-XY_TOLERANCE_M = 0.01
-Z_TOLERANCE_M = 0.015
 LIFTED_M = 0.01
 NEAR_GOAL_M = 0.01
 OBJECT_KEY = {"insert_peg": "ring_pos", "pick_lift": "object_pos", "shape_sort": "piece_pos",
