@@ -8,9 +8,10 @@ clock, the scene drawn as the training data was, the same episode seeds) and rea
 simulator beside it -- the policy never sees that. Per episode: the keypoint token's error on
 the named block over the first 30 control ticks (when the policy has keypoint tokens), how
 close the grasp point came to the named block and to the other one, when the hand first
-touched each, the first "close" command and how long after the touch it came, the named
-block's peak tilt, and whether the robot fell. Each episode gets one label, the first that
-applies:
+touched each, the first "close" command and how long after the touch it came and after the
+newest mid-stage (wrist camera) output it came (does the close follow the camera or the
+force-torque jump?), the named block's peak tilt, and whether the robot fell. Each episode
+gets one label, the first that applies:
 
 * ``success``;
 * ``robot_fell``: the ballbot lost its balance;
@@ -48,17 +49,35 @@ from mrest.envs.suites.dynamic import ACTION_LAYOUT, SUITE_NAME, TASKS
 from mrest.eval.rollout import run_episode as rollout_episode
 from mrest.eval.seeds import episode_seed
 
+
+class MidTap:
+    """Marks the control ticks at which the fast stage got a new mid-stage output."""
+
+    def __init__(self, policy: Any):
+        self.new = False
+        self._last: Any = None
+        inner = policy.fast_raw
+
+        def fast_raw(inputs: Any, mid_out: Any, mid_missing: Any) -> torch.Tensor:
+            self.new = mid_out is not None and mid_out is not self._last
+            self._last = mid_out
+            return inner(inputs, mid_out, mid_missing)
+
+        policy.fast_raw = fast_raw
+
+
 EARLY_TICKS = 30
 TOPPLED_DEG = 45.0
 GRIP = sum(w for _, w in ACTION_LAYOUT[:-1])
 """Index of the gripper command in the action (-1 open ... 1 closed)."""
 
 
-def run_episode(env: Any, policy: Any, tap: KeypointTap, index: int, seed: int
+def run_episode(env: Any, policy: Any, tap: KeypointTap, mid: MidTap, index: int, seed: int
                 ) -> dict[str, Any]:
     """One ``mrest eval`` rollout, with the simulator's state read before every action."""
     u = env.unwrapped
     tap.latest = None
+    mid_ticks: list[int] = []
     ticks = 0
     near = [np.inf, np.inf]
     touch: list[int | None] = [None, None]
@@ -70,6 +89,9 @@ def run_episode(env: Any, policy: Any, tap: KeypointTap, index: int, seed: int
     def on_action(env: Any, action: Any) -> None:
         nonlocal ticks, close_tick, peak_tilt, fell
         a = np.asarray(action, np.float32).reshape(-1)
+        if mid.new:  # this tick's action is the first made from a new mid-stage output
+            mid_ticks.append(ticks)
+            mid.new = False  # a fast stage slower than the control rate skips ticks
         ps = u.privileged_state()
         target = int(ps["target"])
         for k, i in enumerate((target, 1 - target)):
@@ -92,6 +114,8 @@ def run_episode(env: Any, policy: Any, tap: KeypointTap, index: int, seed: int
            "touch_tick": {"named": touch[0], "other": touch[1]},
            "close_after_touch_ticks": (None if close_tick is None or touch[0] is None
                                        else close_tick - touch[0]),
+           "close_after_mid_output_ticks": (None if close_tick is None else close_tick - max(
+               (t for t in mid_ticks if t <= close_tick), default=0)),
            "peak_named_tilt_deg": peak_tilt, "robot_fell": fell}
     row["label"] = label(row)
     return row
@@ -130,8 +154,8 @@ def main() -> None:
     policy = load_policy(args.checkpoint)
     task_config = document_task_config(read_checkpoint(Path(args.checkpoint))[1])
     env = make_env(SUITE_NAME, TASKS[0], args.split, recorded_env(SUITE_NAME, task_config))
-    tap = KeypointTap(policy)
-    rows = [run_episode(env, policy, tap, i,
+    tap, mid = KeypointTap(policy), MidTap(policy)
+    rows = [run_episode(env, policy, tap, mid, i,
                         episode_seed(args.seed, TASKS[0], i, args.seed_set))
             for i in range(args.episodes)]
     env.close()
