@@ -135,14 +135,20 @@ def label(row: dict[str, Any], grips: list[float]) -> str:
         if o["sideways_m"] >= PUSH_MAX_SIDEWAYS or o["final_z_m"] >= PUSH_MAX_HEIGHT:
             return "push_drifted"
         return "push_short" if o["along_m"] < PUSH_DISTANCE else "push_failed_other"
-    if grips and all(g > 0 for g in grips):
+    return close_label(bool(grips) and all(g > 0 for g in grips), row["first_close"]) \
+        or "closed_on_target_but_failed"
+
+
+def close_label(closed_from_start: bool, first_close: dict[str, Any] | None) -> str | None:
+    """``closed_from_start``, ``never_closed`` or ``closed_off_target`` (the pick readers'
+    first gripper labels), or None when the first close came near the grasp point."""
+    if closed_from_start:
         return "closed_from_start"
-    c = row["first_close"]
-    if c is None:
+    if first_close is None:
         return "never_closed"
-    if c["xy_m"] > XY_TOLERANCE_M or c["above_m"] > Z_TOLERANCE_M:
+    if first_close["xy_m"] > XY_TOLERANCE_M or first_close["above_m"] > Z_TOLERANCE_M:
         return "closed_off_target"
-    return "closed_on_target_but_failed"
+    return None
 
 
 def rollout_args(description: str, tasks: str) -> argparse.Namespace:

@@ -44,13 +44,12 @@ import numpy as np
 
 import mrest.envs  # noqa: F401  (MUJOCO_GL before mujoco)
 
-# run as a script, this directory is on sys.path: the keypoint tap, the close tolerances and
-# the rollout loop are MT-Coarse's
+# run as a script, this directory is on sys.path: the keypoint tap, the close labels and the
+# rollout loop are MT-Coarse's
 from coarse_failure_modes import (  # noqa: E402  (after mrest.envs)
     EARLY_TICKS,
-    XY_TOLERANCE_M,
-    Z_TOLERANCE_M,
     KeypointTap,
+    close_label,
     rollout_args,
     rollout_report,
 )
@@ -132,13 +131,9 @@ def label(row: dict[str, Any]) -> str:
     """The first label of the module docstring that applies."""
     if row["success"]:
         return "success"
-    if row["closed_from_start"]:
-        return "closed_from_start"
-    c = row["first_close"]
-    if c is None:
-        return "never_closed"
-    if c["xy_m"] > XY_TOLERANCE_M or c["above_m"] > Z_TOLERANCE_M:
-        return "closed_off_target"
+    closing = close_label(row["closed_from_start"], row["first_close"])
+    if closing is not None:
+        return closing
     if row["grasp_tick"] is None:
         return "not_grasped"
     task = row["task"]
