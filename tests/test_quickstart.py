@@ -79,7 +79,7 @@ def test_each_recipe_trains_with_the_fusion_pooling_it_was_measured_with():
     def pool(cfg):
         return apply_overrides(preset("cpu"), train_overrides(cfg)).policy.fusion_token_pool
 
-    assert pool(recipe_config("quickstart")) == 2 and pool(recipe_config("long")) == 1
+    assert pool(recipe_config("quickstart")) == 2 and pool(recipe_config("long")) == 2
     given = recipe_config("quickstart", overrides=["policy.fusion_token_pool=1"])
     assert pool(given) == 1  # the user's --set wins
 

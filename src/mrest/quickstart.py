@@ -74,11 +74,12 @@ class QuickstartConfig:
 
 RECIPES: dict[str, dict[str, Any]] = {
     "quickstart": {},
-    # three times the quickstart's demonstrations for twice its epochs: 90.0 % of validation
-    # episodes against 82.7 % for 1200 x 6, 64.7 % for 600 x 6 and 44.7 % for 600 x 3
-    # (docs/benchmarks.md); about an hour of training on the 2-core box
-    # (measured with every patch in the fusion: its figures are for fusion_token_pool 1)
-    "long": {"episodes": 1800, "epochs": 6, "fusion_token_pool": 1, "eval_episodes_per_task": 50,
+    # three times the quickstart's demonstrations for 8 epochs, with the quickstart's patch
+    # pooling (a step 1.4x cheaper, so 8 epochs train in the minutes 6 took without it):
+    # 88.0 % of train-split test episodes over two training seeds, against 83.7 % for 1800 x 6
+    # without pooling (docs/benchmarks.md, thirteenth session); ~78 min of training per seed on
+    # one thread beside another job
+    "long": {"episodes": 1800, "epochs": 8, "fusion_token_pool": 2, "eval_episodes_per_task": 50,
              "heldout_split": "heldout-visual,heldout-geometry",
              "heldout_episodes_per_task": 50},
 }
@@ -104,7 +105,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                     "frozen VLM, multi-rate evaluation, report. Offline; ~15 min on 2 cores.")
     p.add_argument("--recipe", default="quickstart", choices=tuple(RECIPES),
                    help="quickstart: ~15 min on 2 cores (the defaults below); long: the "
-                        "documented CPU recipe (1800 demonstrations x 6 epochs, 50 test "
+                        "documented CPU recipe (1800 demonstrations x 8 epochs, 50 test "
                         "episodes per task on every split); flags given win over it")
     p.add_argument("--out", default=d.out, help="output directory (default: %(default)s)")
     p.add_argument("--episodes", type=int, default=None,
