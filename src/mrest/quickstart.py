@@ -105,8 +105,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                     "frozen VLM, multi-rate evaluation, report. Offline; ~15 min on 2 cores.")
     p.add_argument("--recipe", default="quickstart", choices=tuple(RECIPES),
                    help="quickstart: ~15 min on 2 cores (the defaults below); long: the "
-                        "documented CPU recipe (1800 demonstrations x 8 epochs, 50 test "
-                        "episodes per task on every split); flags given win over it")
+                        f"documented CPU recipe ({RECIPES['long']['episodes']} demonstrations "
+                        f"x {RECIPES['long']['epochs']} epochs, 50 test episodes per task on "
+                        "every split); flags given win over it")
     p.add_argument("--out", default=d.out, help="output directory (default: %(default)s)")
     p.add_argument("--episodes", type=int, default=None,
                    help=f"demonstrations to collect (default: {d.episodes})")
