@@ -84,6 +84,21 @@ def test_each_recipe_trains_with_the_fusion_pooling_it_was_measured_with():
     assert pool(given) == 1  # the user's --set wins
 
 
+def test_each_recipe_trains_the_wrist_network_it_was_measured_with():
+    from mrest.configs import apply_overrides, preset
+    from mrest.quickstart import recipe_config, train_overrides
+
+    def blocks(cfg):
+        return apply_overrides(preset("cpu"), train_overrides(cfg)).policy.wrist_blocks
+
+    # the quickstart's one-block wrist network pays for its fourth epoch; the long recipe's
+    # figures were measured with the preset's two blocks
+    assert blocks(recipe_config("quickstart")) == (1, 1, 1, 1)
+    assert blocks(recipe_config("long")) == (2, 2, 2, 2) == preset("cpu").policy.wrist_blocks
+    given = recipe_config("quickstart", overrides=["policy.wrist_blocks=2,2,2,2"])
+    assert blocks(given) == (2, 2, 2, 2)  # the user's --set wins
+
+
 def test_unknown_recipe_and_unknown_heldout_split_are_named(tmp_path):
     from mrest.cli import UserError
     from mrest.quickstart import recipe_config
