@@ -51,9 +51,10 @@ class QuickstartConfig:
     """Override of the preset's epochs (None = preset): 7520 steps of 64 with the one-block
     wrist network (``wrist_blocks``) fit the budget (the whole run 13.0 min on the 2-core
     box); with the preset's two blocks a fourth epoch took it to 16.2 min."""
-    wrist_blocks: tuple[int, ...] = (1, 1, 1, 1)
-    """``policy.wrist_blocks``: one residual block per stage of the wrist network instead of
-    the preset's two (the same widths and 2 x 2 output grid): a step ~1.15x cheaper, which
+    wrist_blocks: tuple[int, ...] | None = (1, 1, 1, 1)
+    """``policy.wrist_blocks`` (None = the preset's): one residual block per stage of the wrist
+    network instead of the preset's two (the same widths and 2 x 2 output grid): a step ~1.15x
+    cheaper, which
     pays for the fourth epoch; 55.3 against 46.0 % of 300 train-split test episodes over two
     training seeds (docs/benchmarks.md, fourteenth session)."""
     fusion_token_pool: int = 2
@@ -85,7 +86,8 @@ RECIPES: dict[str, dict[str, Any]] = {
     # 88.0 % of train-split test episodes over two training seeds, against 83.7 % for 1800 x 6
     # without pooling (docs/benchmarks.md, thirteenth session); ~78 min of training per seed on
     # one thread beside another job
-    "long": {"episodes": 1800, "epochs": 8, "fusion_token_pool": 2, "wrist_blocks": (2, 2, 2, 2),
+    # (the preset's wrist network, with which it was measured)
+    "long": {"episodes": 1800, "epochs": 8, "fusion_token_pool": 2, "wrist_blocks": None,
              "eval_episodes_per_task": 50,
              "heldout_split": "heldout-visual,heldout-geometry",
              "heldout_episodes_per_task": 50},
@@ -307,8 +309,9 @@ def train_overrides(cfg: QuickstartConfig) -> list[str]:
     overrides += [f"policy.target_token={str(on).lower()}", f"policy.goal_token={str(on).lower()}",
                   f"policy.wrist_keypoint={str(on).lower()}",
                   f"train.keypoint_loss_weight={1.0 if on else 0.0}",
-                  f"policy.fusion_token_pool={cfg.fusion_token_pool}",
-                  f"policy.wrist_blocks={','.join(str(b) for b in cfg.wrist_blocks)}"]
+                  f"policy.fusion_token_pool={cfg.fusion_token_pool}"]
+    if cfg.wrist_blocks is not None:
+        overrides.append(f"policy.wrist_blocks={','.join(str(b) for b in cfg.wrist_blocks)}")
     return overrides + list(cfg.overrides)  # the user's --set comes last and wins
 
 
