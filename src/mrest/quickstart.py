@@ -54,9 +54,8 @@ class QuickstartConfig:
     wrist_blocks: tuple[int, ...] | None = (1, 1, 1, 1)
     """``policy.wrist_blocks`` (None = the preset's): one residual block per stage of the wrist
     network instead of the preset's two (the same widths and 2 x 2 output grid): a step ~1.15x
-    cheaper, which
-    pays for the fourth epoch; 55.3 against 46.0 % of 300 train-split test episodes over two
-    training seeds (docs/benchmarks.md, fourteenth session)."""
+    cheaper, which pays for the fourth epoch; 55.3 against 46.0 % of 300 train-split test
+    episodes over two training seeds (docs/benchmarks.md, fourteenth session)."""
     fusion_token_pool: int = 2
     """``policy.fusion_token_pool``: the 8 x 8 VLM patch grid pooled to 4 x 4 before the
     camera fusion makes a step ~1.4x faster (the fusion runs on every slow token at the mid
@@ -85,8 +84,7 @@ RECIPES: dict[str, dict[str, Any]] = {
     # pooling (a step 1.4x cheaper, so 8 epochs train in the minutes 6 took without it):
     # 88.0 % of train-split test episodes over two training seeds, against 83.7 % for 1800 x 6
     # without pooling (docs/benchmarks.md, thirteenth session); ~78 min of training per seed on
-    # one thread beside another job
-    # (the preset's wrist network, with which it was measured)
+    # one thread beside another job; the preset's wrist network, with which it was measured
     "long": {"episodes": 1800, "epochs": 8, "fusion_token_pool": 2, "wrist_blocks": None,
              "eval_episodes_per_task": 50,
              "heldout_split": "heldout-visual,heldout-geometry",
