@@ -108,3 +108,41 @@ def test_unknown_recipe_and_unknown_heldout_split_are_named(tmp_path):
     with pytest.raises(UserError, match="'heldout-nope'"):
         quickstart(QuickstartConfig(out=str(tmp_path / "qs"),
                                     heldout_split="heldout-visual,heldout-nope"))
+
+
+def test_training_gets_what_collection_and_the_evaluation_reserve_leave_of_the_budget():
+    from mrest.configs import apply_overrides, preset
+    from mrest.quickstart import (
+        EVAL_S_PER_COLLECT_S,
+        EVAL_S_PER_EPISODE,
+        MIN_TRAIN_BUDGET_S,
+        eval_reserve_s,
+        recipe_config,
+        train_budget_s,
+        train_overrides,
+    )
+
+    cfg = QuickstartConfig()
+    assert cfg.minutes == 15.0
+    episodes = 3 * (cfg.eval_episodes_per_task + cfg.heldout_episodes_per_task)  # 3 tasks
+    collected = {"reused": False, "collected_s": 120.0, "episodes_added": 600}
+    reserve = eval_reserve_s(cfg, 0.2)
+    assert reserve == pytest.approx(episodes * EVAL_S_PER_COLLECT_S * 0.2 + 5.0)
+    assert train_budget_s(cfg, 150.0, collected) == pytest.approx(900.0 - 150.0 - reserve)
+    # a reused dataset has no collection time to scale from: the slowest box's figure
+    reused = train_budget_s(cfg, 10.0, {"reused": True, "episodes": 600})
+    assert reused == pytest.approx(900.0 - 10.0 - episodes * EVAL_S_PER_EPISODE - 5.0)
+    assert train_budget_s(cfg, 899.0, collected) == MIN_TRAIN_BUDGET_S
+    assert train_budget_s(QuickstartConfig(minutes=None), 150.0, collected) is None
+    tcfg = apply_overrides(preset("cpu"), train_overrides(cfg, 612.5))
+    assert tcfg.train.time_budget_s == 612.5 and tcfg.train.epochs == cfg.epochs
+    assert apply_overrides(preset("cpu"), train_overrides(cfg)).train.time_budget_s is None
+    # the long recipe is a fixed-size recipe; --minutes 0 makes the quickstart one too
+    assert recipe_config("long").minutes is None
+    from mrest.cli import build_parser
+    from mrest.quickstart import config_from_args
+
+    assert config_from_args(build_parser().parse_args(["quickstart", "--minutes", "0"])
+                            ).minutes is None
+    with pytest.raises(Exception, match="--minutes"):
+        quickstart(QuickstartConfig(minutes=-1.0))

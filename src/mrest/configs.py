@@ -227,6 +227,13 @@ class TrainConfig:
     available when training starts (loading needs twice the size for a moment); 0 = never."""
     steps_per_epoch: int | None = None
     """Steps per epoch; None = one pass over all control ticks."""
+    time_budget_s: float | None = None
+    """Wall-clock seconds the whole ``train()`` call may take (setup and feature cache
+    included); None = no budget. Set, the run times its first steps, then trains as many steps
+    as the rest of the budget holds at that rate, at most ``epochs`` worth, with the
+    learning-rate schedule (warm-up included) shrunk to that count so it still anneals
+    (``mrest.train.budget``). The step count then depends on the machine; the run logs it,
+    and a resumed run keeps it."""
     rate_grouped: bool = True
     """Batch whole groups of control ticks that share one mid tick (each wrist frame passes
     the CNN once per group); False = independent random control ticks."""
@@ -534,6 +541,7 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
     "train.ema_decay": (0.0, 1.0, True),
     "train.preload_images_mib": (0, math.inf, True),
     "train.steps_per_epoch": (1, math.inf, True),
+    "train.time_budget_s": (0.0, math.inf, False),
     "train.gripper_loss_weight": (0.0, math.inf, True),
     "train.keypoint_loss_weight": (0.0, math.inf, True),
     "train.keypoint_scenes": (0, math.inf, True),

@@ -47,10 +47,17 @@ class QuickstartConfig:
     """Seed of collection, training and evaluation."""
     preset: str = "cpu"
     """Training preset."""
-    epochs: int | None = 4
-    """Override of the preset's epochs (None = preset): 7520 steps of 64 with the one-block
-    wrist network (``wrist_blocks``) fit the budget (the whole run 13.0 min on the 2-core
-    box); with the preset's two blocks a fourth epoch took it to 16.2 min."""
+    epochs: int | None = 5
+    """Override of the preset's epochs (None = preset); with ``minutes``, the most it trains.
+    Every epoch added has paid (3 -> 4: 46.0 -> 55.3 % of 300 test episodes; 600 x 6: 70 %),
+    so the budget, not this, is what stops a run on a 2-core box: about 4.8 epochs fit on
+    the fastest of them (Zen 3, 14.5 steps/s), 2.5-3 on a 2.6 GHz Xeon (docs/benchmarks.md)."""
+    minutes: float | None = 15.0
+    """Wall-clock budget of the whole run, the one-time VLM build aside. Training gets what
+    collection leaves, less a reserve for the evaluation (:func:`eval_reserve_s`), and trains
+    as many steps as fit in it at the rate its first steps ran, up to ``epochs``
+    (``train.time_budget_s``): the step count depends on the machine, and the summary says
+    what it was. None = exactly ``epochs``, however long that takes."""
     wrist_blocks: tuple[int, ...] | None = (1, 1, 1, 1)
     """``policy.wrist_blocks`` (None = the preset's): one residual block per stage of the wrist
     network instead of the preset's two (the same widths and 2 x 2 output grid): a step ~1.15x
@@ -85,7 +92,8 @@ RECIPES: dict[str, dict[str, Any]] = {
     # 88.0 % of train-split test episodes over two training seeds, against 83.7 % for 1800 x 6
     # without pooling (docs/benchmarks.md, thirteenth session); ~78 min of training per seed on
     # one thread beside another job; the preset's wrist network, with which it was measured
-    "long": {"episodes": 1800, "epochs": 8, "fusion_token_pool": 2, "wrist_blocks": None,
+    "long": {"episodes": 1800, "epochs": 8, "minutes": None, "fusion_token_pool": 2,
+             "wrist_blocks": None,
              "eval_episodes_per_task": 50,
              "heldout_split": "heldout-visual,heldout-geometry",
              "heldout_episodes_per_task": 50},
@@ -126,6 +134,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preset", default=d.preset, choices=("cpu", "paper"))
     p.add_argument("--epochs", type=int, default=None,
                    help=f"training epochs (default: {d.epochs}; 0 = the preset's)")
+    p.add_argument("--minutes", type=float, default=None,
+                   help=f"wall-clock budget of the run: training takes as many steps as fit, "
+                        f"up to --epochs (default: {d.minutes:g}; 0 = exactly --epochs)")
     p.add_argument("--no-target-token", action="store_true",
                    help="train the paper's architecture (no keypoint tokens or wrist "
                         "offset, no auxiliary keypoint loss)")
@@ -159,6 +170,8 @@ def config_from_args(args: argparse.Namespace) -> QuickstartConfig:
                         fresh=args.fresh, overrides=list(args.overrides))
     if args.epochs is not None:
         cfg.epochs = args.epochs or None  # 0 = the preset's
+    if args.minutes is not None:
+        cfg.minutes = args.minutes or None  # 0 = no budget
     if args.heldout_split is not None:
         cfg.heldout_split = None if args.heldout_split.lower() == "none" else args.heldout_split
     return cfg
@@ -182,6 +195,9 @@ def _validate(cfg: QuickstartConfig) -> None:
             raise UserError(f"--{name.replace('_', '-')} must be >= 1, got {getattr(cfg, name)}")
     if cfg.epochs is not None and cfg.epochs < 1:
         raise UserError(f"--epochs must be >= 1 (0 = the preset's), got {cfg.epochs}")
+    if cfg.minutes is not None and not (math.isfinite(cfg.minutes) and cfg.minutes > 0):
+        raise UserError(f"--minutes must be a finite number > 0 (0 = no budget), got "
+                        f"{cfg.minutes}")
     if not (math.isfinite(cfg.action_noise) and cfg.action_noise >= 0):
         raise UserError(f"--action-noise must be a finite number >= 0, got {cfg.action_noise}")
     splits = [s for s in get_suite("coarse").splits if s != "train"]
@@ -221,8 +237,10 @@ def quickstart(cfg: QuickstartConfig) -> dict[str, Any]:
     summary["data"] = step_collect(cfg, out / "data")
     timings["collect"] = time.perf_counter() - t0
 
+    budget_s = train_budget_s(cfg, time.perf_counter() - t_start - vlm_build_s(summary, timings),
+                              summary["data"])
     t0 = time.perf_counter()
-    summary["train"] = step_train(cfg, out / "data", out / "run", summary["vlm"])
+    summary["train"] = step_train(cfg, out / "data", out / "run", summary["vlm"], budget_s)
     timings["train"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
@@ -238,11 +256,55 @@ def quickstart(cfg: QuickstartConfig) -> dict[str, Any]:
     summary["report"] = step_report(out)
     timings["report"] = time.perf_counter() - t0
     # The one-time VLM build is reported apart from the main job, as the issue asks.
-    timings["total_excluding_vlm_build"] = time.perf_counter() - t_start - (
-        timings["vlm_setup"] if summary["vlm"]["action"] == "built" else 0.0)
+    timings["total_excluding_vlm_build"] = (time.perf_counter() - t_start
+                                            - vlm_build_s(summary, timings))
     (out / "summary.json").write_text(json.dumps(summary, indent=1, default=str))
     summary["summary_path"] = str(out / "summary.json")
     return summary
+
+
+def vlm_build_s(summary: dict[str, Any], timings: dict[str, float]) -> float:
+    """Seconds the one-time VLM build took in this run (0 when it was found)."""
+    return timings["vlm_setup"] if summary["vlm"]["action"] == "built" else 0.0
+
+
+EVAL_S_PER_COLLECT_S = 6.0
+"""An evaluation episode's wall time over a collection episode's (same workers): the policy's
+three stages run in every rollout, and failures run to the time limit (Zen 3: 1.19 s against
+0.22 s an episode)."""
+EVAL_S_PER_EPISODE = 2.0
+"""An evaluation episode's wall time when no collection ran to scale from (a reused dataset):
+the slowest 2-core box measured (docs/benchmarks.md)."""
+MIN_TRAIN_BUDGET_S = 60.0
+"""Training's budget when collection has used up (nearly) all of ``minutes``."""
+
+
+def eval_reserve_s(cfg: QuickstartConfig, collect_s_per_episode: float | None) -> float:
+    """Seconds kept back from training for the evaluation (every split) and the report."""
+    from mrest.envs.suites import get_suite
+
+    tasks = len(get_suite("coarse").tasks)
+    episodes = tasks * (cfg.eval_episodes_per_task
+                        + cfg.heldout_episodes_per_task * len(heldout_splits(cfg)))
+    per_episode = (EVAL_S_PER_EPISODE if collect_s_per_episode is None
+                   else EVAL_S_PER_COLLECT_S * collect_s_per_episode)
+    return episodes * per_episode + 5.0
+
+
+def train_budget_s(cfg: QuickstartConfig, elapsed_s: float, data: dict[str, Any]
+                   ) -> float | None:
+    """``train.time_budget_s`` for ``cfg.minutes`` after ``elapsed_s`` (None: no budget)."""
+    if cfg.minutes is None:
+        return None
+    collected = data.get("collected_s")
+    per_episode = (None if data.get("reused") or not collected
+                   else collected / max(1, data["episodes_added"]))
+    left = cfg.minutes * 60.0 - elapsed_s - eval_reserve_s(cfg, per_episode)
+    if left < MIN_TRAIN_BUDGET_S:
+        _say(f"warning: collection left {max(0.0, left):.0f} s of the {cfg.minutes:g}-minute "
+             f"budget for training; training gets {MIN_TRAIN_BUDGET_S:.0f} s (fewer "
+             "--episodes, or a larger --minutes)")
+    return max(MIN_TRAIN_BUDGET_S, left)
 
 
 def heldout_splits(cfg: QuickstartConfig) -> list[str]:
@@ -289,18 +351,23 @@ def step_collect(cfg: QuickstartConfig, data_dir: Path) -> dict[str, Any]:
     else:
         _say(f"step 1/4 collect: {cfg.episodes} MT-Coarse expert demonstrations -> {data_dir}")
         have = 0
+    t0 = time.perf_counter()
     res = collect(CollectConfig(suite="coarse", episodes=cfg.episodes - have, out=str(data_dir),
                                 split="train", workers=cfg.workers, seed=cfg.seed,
                                 action_noise=cfg.action_noise,
                                 bursts=cfg.bursts))
     ds = Dataset.open(data_dir)
     return {"path": str(data_dir), "episodes": len(ds.episodes), "reused": False,
+            "episodes_added": cfg.episodes - have, "collected_s": time.perf_counter() - t0,
             "expert_success_rate": res["expert_success_rate"], "attempts": res["attempts"]}
 
 
-def train_overrides(cfg: QuickstartConfig) -> list[str]:
-    """The training config overrides the quickstart applies to its preset (VLM aside)."""
+def train_overrides(cfg: QuickstartConfig, budget_s: float | None = None) -> list[str]:
+    """The training config overrides the quickstart applies to its preset (VLM aside);
+    ``budget_s``: ``train.time_budget_s`` (:func:`train_budget_s`)."""
     overrides = [f"train.seed={cfg.seed}"]
+    if budget_s is not None:
+        overrides.append(f"train.time_budget_s={budget_s:.1f}")
     if cfg.epochs is not None:
         overrides.append(f"train.epochs={cfg.epochs}")
     on = cfg.target_token
@@ -314,17 +381,21 @@ def train_overrides(cfg: QuickstartConfig) -> list[str]:
 
 
 def step_train(cfg: QuickstartConfig, data_dir: Path, run_dir: Path,
-               vlm: dict[str, Any]) -> dict[str, Any]:
+               vlm: dict[str, Any], budget_s: float | None = None) -> dict[str, Any]:
     from mrest.configs import apply_overrides, preset
     from mrest.train.loop import train
 
-    overrides = train_overrides(cfg) + vlm_overrides(vlm)
+    overrides = train_overrides(cfg, budget_s) + vlm_overrides(vlm)
     tcfg = apply_overrides(preset(cfg.preset), overrides)
-    _say(f"step 2/4 train: preset {cfg.preset!r}, {tcfg.train.epochs} epochs -> {run_dir} "
-         f"(re-running resumes from the last checkpoint)")
+    budget = ("" if budget_s is None else
+              f"as many as fit in {budget_s:.0f} s (the {cfg.minutes:g}-minute budget), up to ")
+    _say(f"step 2/4 train: preset {cfg.preset!r}, {budget}{tcfg.train.epochs} epochs -> "
+         f"{run_dir} (re-running resumes from the last checkpoint)")
     res = train(tcfg, data_dir, run_dir, resume=True, quiet=False, progress=True)
     return {"run_dir": str(run_dir), "checkpoint": str(res.checkpoint),
-            "epochs": res.epochs_done, "steps": res.steps, "last_loss": res.last_loss,
+            "epochs": res.epochs_done, "steps": res.steps,
+            "epochs_trained": res.steps / max(1, res.steps_per_epoch),
+            "time_budget_s": budget_s, "last_loss": res.last_loss,
             "samples_per_s": res.samples_per_s}
 
 
@@ -355,6 +426,15 @@ def step_report(out: Path) -> dict[str, Any]:
             "plots": ", ".join(rep["plots"])}
 
 
+def trained_text(tr: dict[str, Any]) -> str:
+    """One line on how much training ran, and what decided it."""
+    text = f"{tr['steps']} steps ({tr.get('epochs_trained', tr['epochs']):.2f} epochs)"
+    if tr.get("time_budget_s") is not None:
+        text += (f", as many as fit in its {tr['time_budget_s']:.0f} s budget on this machine "
+                 "(--minutes 0: exactly --epochs)")
+    return text
+
+
 def print_summary(s: dict[str, Any]) -> None:
     from mrest.eval.stats import format_rate
 
@@ -365,6 +445,7 @@ def print_summary(s: dict[str, Any]) -> None:
                         f", {vlm['action']}, {vlm['seconds']:.0f} s) {vlm['path']}"),
         ("dataset", f"{s['data']['path']} ({s['data']['episodes']} episodes)"),
         ("checkpoint", s["train"]["checkpoint"]),
+        ("trained", trained_text(s["train"])),
         ("tensorboard", f"{s['train']['run_dir']}"),
     ]
     for split, e in s["eval"].items():

@@ -21,19 +21,20 @@ import numpy as np
 import torch
 
 from mrest.checkpoints.store import find_checkpoint, load_resume_state, save_checkpoint
-from mrest.configs import Config, flat_fields
+from mrest.configs import Config, TrainConfig, flat_fields
 from mrest.data.store import Dataset
 from mrest.errors import ConfigError
 from mrest.models.factory import build_policy, build_vlm, policy_stages
 from mrest.models.policy import TrainBatch
 from mrest.outputs import mark_if_new
 from mrest.stage_chain import chain_text
+from mrest.train.budget import StepBudget
 from mrest.train.data import TrainData
 from mrest.train.distributed import DistContext, global_loss, init_from_env, item_groups, step_share
 from mrest.train.ema import WeightEMA
 from mrest.train.feature_cache import FeatureCache
 from mrest.train.keypoint_scenes import KeypointScenes, build_keypoint_scenes
-from mrest.train.optim import make_optimizer, make_scheduler
+from mrest.train.optim import make_optimizer, make_scheduler, move_horizon
 from mrest.train.threads import AdaptiveThreads
 
 if TYPE_CHECKING:
@@ -53,6 +54,8 @@ class TrainResult:
     history: list[dict[str, float]] = field(default_factory=list)
     rank: int = 0
     """This process's rank under torchrun (0 alone): only rank 0 writes and reports."""
+    steps_per_epoch: int = 0
+    """Steps in a full epoch (``steps / steps_per_epoch``: the epochs a time budget allowed)."""
 
 
 def _log(msg: str, quiet: bool) -> None:
@@ -212,6 +215,14 @@ def train_step(policy: Policy, opt: torch.optim.Optimizer, batch: TrainBatch,
     return info, gnorm
 
 
+def warmup_steps(t: TrainConfig, steps_per_epoch: int, total_steps: int) -> int:
+    """The warm-up's steps: ``warmup_epochs`` of them, shrunk in proportion when a time budget
+    planned fewer than the configured ``total_steps`` (the schedule keeps its shape)."""
+    configured = steps_per_epoch * t.epochs
+    warm = t.warmup_epochs * steps_per_epoch
+    return round(warm if total_steps >= configured else warm * total_steps / configured)
+
+
 def _mark(marks: list[float] | None) -> None:
     if marks is not None:
         marks.append(time.perf_counter())
@@ -249,6 +260,7 @@ def _train(cfg: Config, data: str | Path, out: str | Path, ctx: DistContext, res
            stop_after_epoch: int | None, quiet: bool, progress: bool,
            epoch_end: Callable[[int, Policy], None] | None) -> TrainResult:
     t = cfg.train
+    started_s = time.perf_counter()
     quiet = quiet or not ctx.is_main
     if resume and ctx.is_main and _has_ckpt(Path(out) / "checkpoint"):
         check_resume(Path(out), cfg, data)
@@ -268,22 +280,29 @@ def _train(cfg: Config, data: str | Path, out: str | Path, ctx: DistContext, res
 
     steps_per_epoch = t.steps_per_epoch or len(
         tdata.epoch_batches(0, t.batch_size, t.rate_grouped, t.seed))
-    total_steps = steps_per_epoch * t.epochs
-    params = policy.trainable_parameters()
-    opt = make_optimizer(params, t.lr, t.weight_decay, fused=t.fused_adamw)
-    sched = make_scheduler(opt, round(t.warmup_epochs * steps_per_epoch), total_steps)
-    # rank 0 alone saves, so it alone keeps the average (the others get its weights via DDP)
-    ema = WeightEMA(params, t.ema_decay) if t.ema_decay > 0 and ctx.is_main else None
+    configured_steps = steps_per_epoch * t.epochs
     ckpt_dir = out / "checkpoint"
-    start_epoch, step = 0, 0
-    history: list[dict[str, float]] = []
     # rank 0 reads the resume state for everyone (its weights reach the others through DDP)
     state = ctx.broadcast(load_resume_state(ckpt_dir) if ctx.is_main and resume
                           and _has_ckpt(ckpt_dir) else None)
+    # a budgeted run's plan (mrest.train.budget) outlives a restart, as its schedule does
+    planned = (state or {}).get("planned_steps")
+    total_steps = configured_steps if planned is None else min(configured_steps, int(planned))
+    params = policy.trainable_parameters()
+    opt = make_optimizer(params, t.lr, t.weight_decay, fused=t.fused_adamw)
+    budgeted = t.time_budget_s is not None or planned is not None
+    sched = make_scheduler(opt, warmup_steps(t, steps_per_epoch, total_steps), total_steps,
+                           movable=budgeted)
+    # rank 0 alone saves, so it alone keeps the average (the others get its weights via DDP)
+    ema = WeightEMA(params, t.ema_decay) if t.ema_decay > 0 and ctx.is_main else None
+    start_epoch, step = 0, 0
+    history: list[dict[str, float]] = []
     if state is not None:
         start_epoch, step, history = _restore(state, ckpt_dir if ctx.is_main else None,
                                               policy, opt, sched, ema)
         _log(f"resumed from {ckpt_dir} at epoch {start_epoch} (step {step})", quiet)
+    budget = (StepBudget(t.time_budget_s, started_s, configured_steps, step)
+              if t.time_budget_s is not None and planned is None else None)
     model = ctx.wrap(policy)
     group_of = item_groups(tdata.groups, len(tdata.sampler)) if ctx.active else None
     if ctx.is_main:
@@ -307,6 +326,8 @@ def _train(cfg: Config, data: str | Path, out: str | Path, ctx: DistContext, res
                                           steps_per_epoch)
             ep_losses, t0, n_samples = [], time.perf_counter(), 0
             for idx in batches:
+                if step >= total_steps:  # a time budget's plan ends the run mid-epoch
+                    break
                 if threads is not None:
                     threads.update()
                 share = step_share(ctx, idx, group_of, tdata.label_count,
@@ -323,6 +344,11 @@ def _train(cfg: Config, data: str | Path, out: str | Path, ctx: DistContext, res
                 step += 1
                 if ema is not None:
                     ema.update(step)
+                if budget is not None and budget.window_ended(step, time.perf_counter()):
+                    total_steps, sched = apply_plan(ctx, budget, t, sched, steps_per_epoch,
+                                                    step, quiet)
+                    if bar is not None:
+                        bar.total = total_steps
                 n_samples += len(idx)
                 last_loss = global_loss(ctx, info["loss"], share.scale)
                 ep_losses.append(last_loss)
@@ -339,19 +365,23 @@ def _train(cfg: Config, data: str | Path, out: str | Path, ctx: DistContext, res
                                     samples_s=f"{rate:.0f}")
             # an epoch's own seconds survive a resume (history is in the checkpoint), so a run
             # killed and continued still reports what its training cost
+            if not ep_losses:  # a resumed run whose plan was already complete
+                break
             history.append({"epoch": epoch + 1, "loss": float(np.mean(ep_losses)),
-                            "samples_per_s": rate, "seconds": time.perf_counter() - t0})
+                            "samples_per_s": rate, "seconds": time.perf_counter() - t0,
+                            "steps": len(ep_losses)})
             if writer is not None:
                 writer.add_scalar("epoch/loss", history[-1]["loss"], epoch + 1)
             done = epoch + 1
-            if ctx.is_main and (done % t.ckpt_every_epochs == 0 or done == t.epochs
+            last = done == t.epochs or step >= total_steps
+            if ctx.is_main and (done % t.ckpt_every_epochs == 0 or last
                                 or done == stop_after_epoch):
                 _save(ckpt_dir, policy, cfg, vlm_build, ds, done, step, history, opt, sched,
-                      ema)
+                      ema, planned_steps(budget, planned))
             if epoch_end is not None and ctx.is_main:
                 with ema.averaged() if ema is not None else contextlib.nullcontext():
                     epoch_end(done, policy)
-            if stop_after_epoch is not None and done >= stop_after_epoch:
+            if last or (stop_after_epoch is not None and done >= stop_after_epoch):
                 break
     finally:
         if bar is not None:
@@ -362,14 +392,17 @@ def _train(cfg: Config, data: str | Path, out: str | Path, ctx: DistContext, res
             threads.restore()
     if ctx.is_main and not _has_ckpt(ckpt_dir):  # zero epochs: still leave a loadable policy
         _save(ckpt_dir, policy, cfg, vlm_build, ds, start_epoch, step, history, opt, sched,
-              ema)
+              ema, planned_steps(budget, planned))
     epochs_done = history[-1]["epoch"] if history else start_epoch
     if threads is not None:
         _log(f"intra-op threads by idle cores (train.num_threads=0): {threads.changes}", quiet)
+    if budget is not None and budget.planned is not None:
+        _log(f"time budget: {step} steps in {time.perf_counter() - started_s:.0f} s of "
+             f"{t.time_budget_s:.0f} s ({budget.plans} plans)", quiet)
     _log(f"checkpoint {ckpt_dir} (epoch {epochs_done}, loss {last_loss:.4f})", quiet)
     return TrainResult(out=out, checkpoint=ckpt_dir, epochs_done=int(epochs_done), steps=step,
                        last_loss=last_loss, samples_per_s=rate, history=history,
-                       rank=ctx.rank)
+                       rank=ctx.rank, steps_per_epoch=steps_per_epoch)
 
 
 # ------------------------------------------------------------------------------ helpers
@@ -377,7 +410,7 @@ def _train(cfg: Config, data: str | Path, out: str | Path, ctx: DistContext, res
 RESUME_MAY_CHANGE = frozenset({
     "preset", "vlm.path", "train.epochs", "train.ckpt_every_epochs", "train.log_every_steps",
     "train.num_threads", "train.device", "train.preload_images_mib", "train.cache_dir",
-    "train.fused_adamw"})
+    "train.fused_adamw", "train.time_budget_s"})
 """Config fields a resumed run may change (how long, where, how fast); any other difference
 from the checkpoint's config makes the old state meaningless for the new run."""
 
@@ -439,20 +472,47 @@ def _has_ckpt(d: Path) -> bool:
         return False
 
 
+def apply_plan(ctx: DistContext, budget: StepBudget, t: TrainConfig,
+               sched: torch.optim.lr_scheduler.LambdaLR, steps_per_epoch: int, step: int,
+               quiet: bool) -> tuple[int, torch.optim.lr_scheduler.LambdaLR]:
+    """The time budget's plan at ``step``: (the run's step count, its schedule, moved to it
+    when the count changed). Every rank takes rank 0's plan, so all of them stop together."""
+    now = time.perf_counter()
+    first = budget.planned is None
+    total = int(ctx.broadcast(budget.propose(step, now) if ctx.is_main else None))
+    if not budget.accept(total):
+        return total, sched
+    if first:
+        configured = steps_per_epoch * t.epochs
+        _log(f"time budget {t.time_budget_s:.0f} s (train.time_budget_s), "
+             f"{now - budget.started_s:.0f} s spent: {budget.steps_per_s:.1f} steps/s, so "
+             f"{total} of the configured {configured} steps "
+             f"({total / max(1, steps_per_epoch):.2f} of {t.epochs} epochs); re-planned as "
+             "the rate changes", quiet)
+    warm = warmup_steps(t, steps_per_epoch, total) if first else None
+    return total, move_horizon(sched, step, total, warm)
+
+
+def planned_steps(budget: StepBudget | None, resumed_plan: int | None) -> int | None:
+    """The plan the resume state keeps: this process's, or the one it resumed with."""
+    return resumed_plan if budget is None else budget.planned
+
+
 def _save(ckpt_dir: Path, policy: Policy, cfg: Config, vlm_build: dict[str, Any],
           ds: Dataset, epoch: int, step: int, history: list[dict[str, float]],
           opt: torch.optim.Optimizer, sched: torch.optim.lr_scheduler.LRScheduler,
-          ema: WeightEMA | None = None) -> None:
+          ema: WeightEMA | None = None, planned: int | None = None) -> None:
     """The checkpoint: the weights evaluation uses (with ``ema``, the average) and the resume
-    state (with ``ema``, also the online weights the optimiser is moving)."""
+    state (with ``ema``, also the online weights the optimiser is moving; with a time budget,
+    the step count it planned)."""
     resume_state = {
-        "epoch": epoch, "step": step,
+        "epoch": epoch, "step": step, "planned_steps": planned,
         "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
         "torch_rng": torch.get_rng_state(),
         "cuda_rng": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
         "history": [dict(h) for h in history],
     }
-    progress = {"epoch": epoch, "step": step, "history": history,
+    progress = {"epoch": epoch, "step": step, "planned_steps": planned, "history": history,
                 "dataset": str(Path(ds.path).resolve())}
     if ema is None:
         save_checkpoint(ckpt_dir, policy, cfg, vlm_build, ds.suite, progress, resume_state)
