@@ -43,9 +43,13 @@ def test_pixel_augment_changes_colours_and_grays():
     torch.testing.assert_close(none, x)
 
 
-def test_hsv_roundtrip():
+def test_a_zero_or_whole_turn_hue_shift_keeps_the_image():
     x = torch.rand(4, 3, 5, 5)
-    torch.testing.assert_close(aug._hsv_to_rgb(aug._rgb_to_hsv(x)), x, atol=1e-5, rtol=0)
+    for turn in (0.0, 0.5, -0.5):
+        back = aug.shift_hue(aug.shift_hue(x, torch.full((4, 1, 1), turn)),
+                             torch.full((4, 1, 1), -turn))
+        torch.testing.assert_close(back, x, atol=1e-5, rtol=0)
+    torch.testing.assert_close(aug.shift_hue(x, torch.zeros(4, 1, 1)), x, atol=1e-6, rtol=0)
 
 
 def test_third_person_never_gets_pixel_level_changes(tiny_clip_dir):

@@ -1,4 +1,5 @@
-"""The optimised augmentation gives bit-for-bit the values of the plain formulation."""
+"""The optimised augmentation gives the values of the plain formulation: the crops bit for bit,
+the colour jitter to float32 rounding (its hue shift is the HSV round trip in closed form)."""
 
 from __future__ import annotations
 
@@ -85,13 +86,17 @@ def test_wrist_augmentation_matches_the_plain_formulation():
         assert torch.equal(aug.random_offsets(24, geom, ref_g), off)
         crop = aug.crop(x, off, geom.size)
         assert torch.equal(crop, _ref_crop(x, off, geom.size)) and crop.is_contiguous()
-        assert torch.equal(aug.pixel_augment(crop, params, got_g),
-                           _ref_pixel_augment(crop, params, ref_g))
+        torch.testing.assert_close(aug.pixel_augment(crop, params, got_g),
+                                   _ref_pixel_augment(crop, params, ref_g), atol=2e-6, rtol=0)
 
 
-def test_hsv_matches_the_plain_formulation():
+def test_hue_shift_is_the_plain_hsv_round_trip():
     x = aug.to_float_nchw(_images(8))
-    assert torch.equal(aug._rgb_to_hsv(x), _ref_rgb_to_hsv(x))
+    shift = torch.tensor([0.0, 0.3, -0.3, 0.5, -0.5, 0.02, -0.02, 0.49]).view(8, 1, 1)
     hsv = _ref_rgb_to_hsv(x)
-    hsv[5, 0] = 1.0                                        # a remainder can round up to 1.0
-    assert torch.equal(aug._hsv_to_rgb(hsv), _ref_hsv_to_rgb(hsv))
+    hsv = torch.stack([(hsv[:, 0] + shift) % 1.0, hsv[:, 1], hsv[:, 2]], 1)
+    want = _ref_hsv_to_rgb(hsv).clamp(0, 1)
+    got = aug.shift_hue(x, shift)
+    torch.testing.assert_close(got, want, atol=2e-6, rtol=0)
+    # black, white and gray have no hue: unchanged exactly, whatever the shift
+    assert torch.equal(got[:3], x[:3])

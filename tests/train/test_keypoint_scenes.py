@@ -80,3 +80,25 @@ def test_a_finetuned_vlm_encodes_the_scenes_live_and_bypasses_the_feature_cache(
                for p in policy.backbone.parameters())
     res = train(cfg, coarse_two, tmp_path / "run", quiet=True, progress=False)
     assert res.steps == 1 and not (tmp_path / "run" / "feature_cache").exists()
+
+
+def test_frozen_scenes_carry_their_grounding_prior_and_the_loss_is_the_same_with_it(coarse_two):
+    """The prior of a frozen VLM never changes, so the scenes compute it once; the slow
+    stage's keypoint tokens come out as if it had been computed in the step."""
+    from mrest.configs import apply_overrides, preset
+    from mrest.train.keypoint_scenes import build_keypoint_scenes
+    from mrest.train.loop import setup
+
+    cfg = apply_overrides(preset("cpu"), ["vlm.backend=mini", "policy.wrist_widths=8,16",
+                                          "policy.wrist_blocks=1,1"])
+    _, policy, _, _ = setup(cfg, coarse_two)
+    assert policy.grounding_prior
+    scenes = build_keypoint_scenes(policy, Dataset.open(coarse_two), 5, batch=2)
+    assert scenes.prior is not None and scenes.prior.shape == scenes.features.shape[:1] + (
+        scenes.features.shape[2],)
+    sc = scenes.batch(4, torch.Generator().manual_seed(0))
+    policy.eval()
+    with torch.no_grad():
+        given = policy.slow_forward(sc.slow_inputs(), sc.features, sc.prior)
+        live = policy.slow_forward(sc.slow_inputs(), sc.features)
+    torch.testing.assert_close(given, live, atol=1e-5, rtol=1e-5)

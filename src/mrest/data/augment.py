@@ -110,46 +110,29 @@ def _gray(x: torch.Tensor) -> torch.Tensor:
     return (0.299 * x[:, 0:1] + 0.587 * x[:, 1:2] + 0.114 * x[:, 2:3])
 
 
-def _hsv_planes(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """(B, 3, H, W) RGB in [0, 1] -> hue, saturation, value, each (B, H, W) in [0, 1]."""
+# per output channel (R, G, B): n in HSV -> RGB's closed form, c = V - V S clamp(min(k, 4 - k))
+# with k = (n + hue in sixths) mod 6
+_CHANNEL_N = torch.tensor([5.0, 3.0, 1.0]).view(1, 3, 1, 1)
+
+
+def shift_hue(x: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+    """(B, 3, H, W) RGB in [0, 1], (B, 1, 1) hue shift in turns (|shift| <= 0.5) -> the same
+    image with its HSV hue rotated by ``shift``, saturation and value kept.
+
+    The HSV round trip in closed form: RGB's max is V and max - min is V S, so no saturation
+    plane, sector table or gather is needed (about 1.5x fewer passes over the batch than
+    converting to HSV planes and back; equal to that to ~1e-6, tests/models)."""
     r, g, b = x.unbind(1)
     maxc = x.amax(1)  # amax/amin: the values of max/min without their ~30x slower indices
-    minc = x.amin(1)
-    delta = maxc - minc
-    # x >= 0, so maxc == 0 only where delta == 0, and the quotient is 0 there already
-    s = delta / maxc.clamp_min(1e-8)
-    dc = delta.clamp_min(1e-8)
-    rc, gc, bc = (maxc - r) / dc, (maxc - g) / dc, (maxc - b) / dc
-    h = torch.where(maxc == r, bc - gc, torch.where(maxc == g, 2.0 + rc - bc, 4.0 + gc - rc))
-    # where delta == 0, rc = gc = bc = 0 and maxc == r, so h is 0 without a mask
-    return (h / 6.0) % 1.0, s, maxc
-
-
-# RGB of each hue sector as picks from the planes (v, p, q, t) of _rgb_from_hsv; sector 6
-# (hue exactly 1.0, which a float remainder can round to) is sector 0 again
-_SECTOR_PICKS = torch.tensor([[0, 3, 1], [2, 0, 1], [1, 0, 3], [1, 2, 0], [3, 1, 0], [0, 1, 2],
-                              [0, 3, 1]])
-
-
-def _rgb_from_hsv(h: torch.Tensor, s: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-    """Hue, saturation, value (B, H, W), each in [0, 1] -> (B, 3, H, W) RGB."""
-    i = torch.floor(h * 6.0)
-    f = h * 6.0 - i
-    i = i.long()
-    p, q, t = v * (1 - s), v * (1 - s * f), v * (1 - s * (1 - f))
-    planes = torch.stack([v, p, q, t], 1)                            # (B, 4, H, W)
-    pick = _SECTOR_PICKS.to(i.device)[i].permute(0, 3, 1, 2)         # (B, 3, H, W)
-    return planes.gather(1, pick)
-
-
-def _rgb_to_hsv(x: torch.Tensor) -> torch.Tensor:
-    """(B, 3, H, W) RGB in [0, 1] -> (B, 3, H, W) HSV."""
-    return torch.stack(_hsv_planes(x), dim=1)
-
-
-def _hsv_to_rgb(x: torch.Tensor) -> torch.Tensor:
-    """(B, 3, H, W) HSV in [0, 1] -> (B, 3, H, W) RGB."""
-    return _rgb_from_hsv(*x.unbind(1))
+    delta = maxc - x.amin(1)                                          # V S, (B, H, W)
+    r_max, g_max = maxc == r, maxc == g
+    num = torch.where(r_max, g - b, torch.where(g_max, b - r, r - g))
+    # hue in sixths, offset by +6 in the red sector so that it stays > -1 before the shift;
+    # where delta == 0 the numerator is 0, and every channel comes out as V
+    sector = torch.where(r_max, 6.0, torch.where(g_max, 2.0, 4.0))
+    h6 = num / delta.clamp_min(1e-8) + sector + 6.0 * shift           # (B, H, W)
+    k = (h6[:, None] + _CHANNEL_N.to(x.device)).remainder_(6.0)       # (B, 3, H, W)
+    return maxc[:, None] - delta[:, None] * torch.minimum(k, 4.0 - k).clamp_(0.0, 1.0)
 
 
 def _uniform(lo: float, hi: float, n: int, g: torch.Generator | None) -> torch.Tensor:
@@ -195,8 +178,7 @@ def pixel_augment(x: torch.Tensor, params: JitterParams,
     gy = _gray(y)
     y = (y - gy).mul_(sf).add_(gy).clamp_(0, 1)
     if params.hue[1] > 0:
-        h, s, v = _hsv_planes(y)
-        y = _rgb_from_hsv((h + hf) % 1.0, s, v).clamp_(0, 1)
+        y = shift_hue(y, hf)
     off = (on.view(n) == 0).nonzero().view(-1)
     y[off] = x[off]                          # images drawn not to be jittered
     gray = gray_on.view(n).nonzero().view(-1)

@@ -408,9 +408,11 @@ class MResTPolicy(nn.Module):
         pick = torch.randint(0, len(self.tp_offsets), (batch,))
         return torch.tensor(self.tp_offsets, dtype=torch.long)[pick]
 
-    def slow_forward(self, inputs: StageInputs, features: torch.Tensor | None = None
-                     ) -> torch.Tensor:
-        """-> (B, N, W) tokens. ``features`` (B, L, N, D) skips the backbone (feature cache)."""
+    def slow_forward(self, inputs: StageInputs, features: torch.Tensor | None = None,
+                     prior: torch.Tensor | None = None) -> torch.Tensor:
+        """-> (B, N, W) tokens. ``features`` (B, L, N, D) skips the backbone (feature cache);
+        ``prior`` (B, N), their frozen grounding logits (:meth:`grounding_logits`) computed
+        once ahead (the static keypoint scenes), skips those too."""
         assert self.slow_adapter is not None and self.tp_stream is not None
         text = self.text_embedding(inputs.instruction)
         if features is None:
@@ -421,13 +423,26 @@ class MResTPolicy(nn.Module):
         tokens = self.slow_adapter(features, text)                          # (B, N, W)
         keypoints = None
         if self.target is not None:
-            prior = self._grounding(features, text)                          # (B, N) | None
+            if prior is None:
+                prior = self._grounding(features, text)                      # (B, N) | None
             keypoints = self.target(tokens, prior)                           # (B, K, W)
         tokens = pool_patches(tokens, self.fusion_token_pool)                # (B, N', W)
         if keypoints is not None:
             tokens = torch.cat([tokens, keypoints], dim=1)                   # (B, N' + K, W)
         missing = inputs.stream_missing.get(self.tp_stream)
         return self._fill(tokens, None if missing is None else _last(missing), self.slow_missing)
+
+    def grounding_logits(self, features: torch.Tensor, instructions: list[str]
+                         ) -> torch.Tensor | None:
+        """(B, L, N, D) frozen features and B instructions -> (B, N) the frozen VLM's
+        zero-shot grounding logits the target token starts from (None: no prior). Constant
+        for a frozen VLM, so callers may compute them once (``slow_forward``'s ``prior``)."""
+        if self.finetune_vlm:
+            raise ValueError("grounding logits change as a finetuned VLM trains: compute them "
+                             "in slow_forward")
+        with torch.no_grad():
+            return self._grounding(features.to(self.device).float(),
+                                   self.text_embedding(instructions))
 
     def _grounding(self, features: torch.Tensor, text: torch.Tensor) -> torch.Tensor | None:
         """(B, N) frozen zero-shot patch-text logits for the target query, if enabled."""
@@ -615,7 +630,7 @@ class MResTPolicy(nn.Module):
             info["loss_keypoint"] = float(kp.detach())
         if self.keypoint_loss_weight > 0 and self.keypoint_head is not None and batch.scenes:
             sc = batch.scenes
-            tokens = self.slow_forward(sc.slow_inputs(), sc.features)           # (S, N, W)
+            tokens = self.slow_forward(sc.slow_inputs(), sc.features, sc.prior)  # (S, N, W)
             kp = self.keypoint_head.loss(tokens[:, -self.n_keypoints:], sc.xy.to(dev),
                                          sc.valid.to(dev))
             loss = loss + self.keypoint_loss_weight * kp

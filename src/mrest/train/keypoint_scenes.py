@@ -48,6 +48,10 @@ class KeypointScenes:
     (its crop drawn by the slow stage's augmentation); None with ``features``."""
     stream: str = ""
     """The third-person stream the images are samples of."""
+    prior: torch.Tensor | None = None
+    """(M, N) the frozen VLM's grounding logits of each scene for its instruction, computed
+    once with ``features`` (they never change while the VLM is frozen; ~3 ms a step of 32
+    scenes on one core); None where the policy has no prior, or with ``images``."""
 
     def __len__(self) -> int:
         return len(self.instructions)
@@ -61,7 +65,8 @@ class KeypointScenes:
             idx = idx[rows[0]:rows[1]]
         return SceneBatch(None if self.features is None else self.features[idx].float(),
                           [self.instructions[i] for i in idx], self.xy[idx], self.valid[idx],
-                          None if self.images is None else self.images[idx], self.stream)
+                          None if self.images is None else self.images[idx], self.stream,
+                          None if self.prior is None else self.prior[idx])
 
 
 @dataclass
@@ -79,6 +84,8 @@ class SceneBatch:
     """(B, H, W, 3) uint8 (a finetuned VLM encodes them live)."""
     stream: str = ""
     """The third-person stream of ``images``."""
+    prior: torch.Tensor | None = None
+    """(B, N) frozen grounding logits (with ``features``; None: computed in the forward)."""
 
     def slow_inputs(self) -> StageInputs:
         streams = {} if self.images is None else {self.stream: self.images[:, None]}
@@ -129,11 +136,16 @@ def build_keypoint_scenes(policy, ds: Dataset, count: int, seed: int = 0,
         return KeypointScenes(None, texts, xy_t, valid_t, torch.from_numpy(images),
                               policy.tp_stream)
     g = torch.Generator().manual_seed(seed)
-    feats = []
+    feats, priors = [], []
     for i in range(0, len(images), batch):
         chunk = torch.from_numpy(images[i:i + batch])
         pick = torch.randint(0, len(policy.tp_offsets), (len(chunk),), generator=g)
         offsets = torch.tensor(policy.tp_offsets, dtype=torch.long)[pick]
         with torch.no_grad():
-            feats.append(policy.vlm_features(chunk, offsets).half().cpu())
-    return KeypointScenes(torch.cat(feats), texts, xy_t, valid_t, stream=policy.tp_stream)
+            half = policy.vlm_features(chunk, offsets).half().cpu()
+        feats.append(half)
+        # from the stored float16 features, as the training step would compute them
+        priors.append(policy.grounding_logits(half, texts[i:i + batch]))
+    prior = None if any(p is None for p in priors) else torch.cat(priors).cpu()
+    return KeypointScenes(torch.cat(feats), texts, xy_t, valid_t, stream=policy.tp_stream,
+                          prior=prior)
