@@ -321,3 +321,43 @@ def test_recorder_misuse_and_open_or_create(tmp_path: Path) -> None:
             w.episode("c", "train", "t", meta={"x": {1, 2}})
     with DatasetWriter.open_or_create(path, SPECS, suite={"v": 2}) as w:
         assert w.num_episodes == 1 and w.suite == {"v": 1}
+
+
+def test_bulk_reads_give_the_single_reads(tmp_path: Path) -> None:
+    path = write_synthetic_dataset(tmp_path / "ds", episodes=4, seconds=0.7, image_hw=(8, 8))
+    one, bulk = Dataset.open(path), Dataset.open(path)
+    names = list(one.streams)
+    bulk.prefetch(names, [0, 2, 3], data=["proprio", "force_torque"])
+    for e in (0, 2, 3):
+        for s in names:
+            np.testing.assert_array_equal(bulk.times(e, s), one.times(e, s))
+        np.testing.assert_array_equal(bulk.read(e, "proprio"), one.read(e, "proprio"))
+    # answered from memory: no store reads left for the prefetched streams
+    bulk._arrays = {}
+    np.testing.assert_array_equal(bulk.read(3, "force_torque")[2:5],
+                                  one.read(3, "force_torque")[2:5])
+    many = Dataset.open(path).read_episodes("wrist_rgb", [3, 0, 1])
+    for e, arr in zip([3, 0, 1], many, strict=True):
+        np.testing.assert_array_equal(arr, one.read(e, "wrist_rgb"))
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip", "delete"])
+def test_bulk_reads_name_the_damaged_episode_and_skip_the_others(tmp_path: Path,
+                                                                 damage: str) -> None:
+    path = write_synthetic_dataset(tmp_path / "ds", episodes=3, seconds=0.5, image_hw=(8, 8))
+    f = _chunk(path, "wrist_rgb", "data", 1)  # episode 1 owns chunk 1
+    raw = f.read_bytes()
+    if damage == "truncate":
+        f.write_bytes(raw[: len(raw) // 2])
+    elif damage == "flip":
+        f.write_bytes(raw[:-8] + bytes(b ^ 0xFF for b in raw[-8:]))
+    else:
+        f.unlink()
+    ds = Dataset.open(path, validate=False)
+    with pytest.raises(DatasetError, match="episode 1, stream 'wrist_rgb'"):
+        ds.read_episodes("wrist_rgb", [0, 1, 2])
+    good = ds.read_episodes("wrist_rgb", [0, 2])
+    np.testing.assert_array_equal(good[1], Dataset.open(path, validate=False).read(2, "wrist_rgb"))
+    ds.prefetch(["wrist_rgb"], [0, 2], data=["wrist_rgb"])
+    np.testing.assert_array_equal(ds.read(0, "wrist_rgb")[:, 0, 0, 0],
+                                  np.arange(ds.episodes[0].length["wrist_rgb"]) % 256)

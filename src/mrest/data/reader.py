@@ -20,6 +20,10 @@ from mrest.data.layout import committed_end, load_document, open_stream_arrays, 
 __all__ = ["Dataset", "EpisodeInfo"]
 
 
+PREFETCH_MAX_BYTES = 256 * 2**20
+"""The largest span of one array :meth:`Dataset.prefetch` reads at once."""
+
+
 @dataclass(frozen=True)
 class EpisodeInfo:
     """One committed episode, as the metadata document describes it."""
@@ -256,10 +260,107 @@ class Dataset:
                                path=self.path, episode=episode, stream=stream)
         return ext
 
+    def prefetch(self, streams: Sequence[str], episodes: Sequence[int] | None = None,
+                 data: Sequence[str] = ()) -> None:
+        """Read the capture times of ``streams`` (and the samples of ``data``) for
+        ``episodes`` (None = all) with one store read per array, checked as single reads are;
+        later :meth:`times` and :meth:`read` calls for them are answered from memory.
+
+        Setting up a training run reads every episode's times and vector streams, and each
+        store read carries a few milliseconds of zarr's own overhead: 600 episodes took 30 s
+        read one by one. Samples go into the chunk cache, so only what fits ``cache_bytes``
+        stays (vector streams: a few MiB); a span over ``PREFETCH_MAX_BYTES`` is read one
+        episode at a time instead."""
+        eps = list(range(len(self._extents))) if episodes is None else [int(e) for e in episodes]
+        if not eps:
+            return
+        for stream in dict.fromkeys([*streams, *data]):
+            exts = {e: self._extent(e, stream) for e in eps}
+            lo = min(x.start for x in exts.values())
+            hi = max(x.start + x.length for x in exts.values())
+            want_t = [e for e in eps if (e, stream) not in self._times]
+            if want_t and (hi - lo) * 8 <= PREFETCH_MAX_BYTES:
+                try:
+                    t_all = self._zarr_read(want_t[0], stream, "t_ns", lo, hi)
+                except DatasetError:  # left to the single reads, which name the episode
+                    continue
+                for e in want_t:
+                    x = exts[e]
+                    t = self._checked_times(e, stream, t_all[x.start - lo:x.start - lo + x.length]
+                                            .copy())
+                    t.setflags(write=False)
+                    self._times[(e, stream)] = t
+            if stream in data:
+                self._prefetch_data(stream, eps, exts, lo, hi)
+
+    def read_episodes(self, stream: str, episodes: Sequence[int]) -> list[np.ndarray]:
+        """Every sample of ``stream`` for each of ``episodes`` (``read(e, stream)`` each), read
+        in spans of consecutive episodes of at most :data:`PREFETCH_MAX_BYTES`, one store read
+        a span (zarr decodes its chunks concurrently), every block checked. Bypasses the
+        chunk cache: for loading a whole stream into RAM (600 episodes of 64 px wrist frames:
+        11 s read one by one)."""
+        spec, block = self.streams[stream], self._blocks[stream]
+        sample = max(1, int(np.prod(spec.shape, dtype=np.int64)) * np.dtype(spec.dtype).itemsize)
+        exts = {int(e): self._extent(e, stream) for e in episodes}
+        out: dict[int, np.ndarray] = {}
+        span: list[int] = []
+
+        def flush() -> None:
+            if not span:
+                return
+            lo, last = exts[span[0]].start, exts[span[-1]]
+            try:
+                d = self._zarr_read(span[0], stream, "data", lo, last.start + last.length)
+            except DatasetError:  # left to the single reads, which name the episode
+                out.update((e, self.read(e, stream)) for e in span)
+                span.clear()
+                return
+            for e in span:
+                x = exts[e]
+                arr = d[x.start - lo:x.start - lo + x.length]
+                for j in range(layout.num_blocks(x.length, block)):
+                    self._checked_block(e, stream, j, arr[j * block:(j + 1) * block])
+                out[e] = arr.copy()
+            span.clear()
+
+        for e in sorted(exts, key=lambda e: exts[e].start):
+            if span and (exts[e].start + exts[e].length - exts[span[0]].start) * sample \
+                    > PREFETCH_MAX_BYTES:
+                flush()
+            span.append(e)
+        flush()
+        return [out[int(e)] for e in episodes]
+
+    def _prefetch_data(self, stream: str, eps: list[int], exts: dict[int, _Extent], lo: int,
+                       hi: int) -> None:
+        spec, block = self.streams[stream], self._blocks[stream]
+        sample = int(np.prod(spec.shape, dtype=np.int64)) * np.dtype(spec.dtype).itemsize
+        if (hi - lo) * sample > min(PREFETCH_MAX_BYTES, self.cache_bytes):
+            return
+        try:
+            d_all = self._zarr_read(eps[0], stream, "data", lo, hi)
+        except DatasetError:  # left to the single reads, which name the episode
+            return
+        for e in eps:
+            x = exts[e]
+            for j in range(layout.num_blocks(x.length, block)):
+                if (stream, e, j) in self._cache:
+                    continue
+                a = x.start - lo + j * block
+                b = x.start - lo + min((j + 1) * block, x.length)
+                self._cache_block(stream, e, j, self._checked_block(e, stream, j,
+                                                                    d_all[a:b].copy()))
+
     def _read_times(self, episode: int, stream: str) -> np.ndarray:
         ext = self._extent(episode, stream)
-        block = self._blocks[stream]
         t = self._zarr_read(episode, stream, "t_ns", ext.start, ext.start + ext.length)
+        return self._checked_times(episode, stream, t)
+
+    def _checked_times(self, episode: int, stream: str, t: np.ndarray) -> np.ndarray:
+        """``t`` (one episode's stored times), once its chunks pass their checksums and it
+        is non-negative and monotonic; else a DatasetError naming where."""
+        ext = self._extent(episode, stream)
+        block = self._blocks[stream]
         for j in range(layout.num_blocks(ext.length, block)):
             if layout.crc32(t[j * block:(j + 1) * block]) != ext.crc_t[j]:
                 raise DatasetError(f"t_ns chunk {j} (samples {j * block}..) fails its checksum:"
@@ -293,7 +394,14 @@ class Dataset:
         block = self._blocks[stream]
         a = ext.start + j * block
         b = ext.start + min((j + 1) * block, ext.length)
-        x = self._zarr_read(episode, stream, "data", a, b)
+        return self._checked_block(episode, stream, j,
+                                   self._zarr_read(episode, stream, "data", a, b))
+
+    def _checked_block(self, episode: int, stream: str, j: int, x: np.ndarray) -> np.ndarray:
+        """``x`` (block ``j`` of an episode's samples) once it passes its crc32."""
+        ext = self._extent(episode, stream)
+        block = self._blocks[stream]
+        b = ext.start + min((j + 1) * block, ext.length)
         if layout.crc32(x) != ext.crc_data[j]:
             raise DatasetError(f"data chunk {j} (samples {j * block}..{b - ext.start - 1}) fails "
                                "its checksum: the chunk file is corrupted or truncated",
@@ -306,9 +414,12 @@ class Dataset:
         if x is not None:
             self._cache.move_to_end(key)
             return x
-        x = self._load_block(episode, stream, j)
+        return self._cache_block(stream, episode, j, self._load_block(episode, stream, j))
+
+    def _cache_block(self, stream: str, episode: int, j: int, x: np.ndarray) -> np.ndarray:
+        """Keep block ``j`` in the LRU chunk cache (read-only), evicting the oldest ones."""
         x.setflags(write=False)
-        self._cache[key] = x
+        self._cache[(stream, int(episode), j)] = x
         self._cached_bytes += x.nbytes
         while self._cached_bytes > self.cache_bytes and len(self._cache) > 1:
             _, old = self._cache.popitem(last=False)

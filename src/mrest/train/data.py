@@ -49,6 +49,10 @@ class TrainData:
         self.stages = tuple(stages)
         self.roles = roles or stage_roles(self.stages, ds.streams,
                                           vlm_camera(ds.suite, ds.streams))
+        # every episode's times and vector samples in one store read per array, not one per
+        # episode and stream (30 s of zarr overhead for 600 episodes)
+        ds.prefetch(list(ds.streams), ds.episodes_in_split(split),
+                    data=[n for n, sp in ds.streams.items() if sp.kind != StreamKind.RGB])
         self.sampler = MultiRateSampler(ds, self.stages, split=split, load=False)
         self.action_stream = self.sampler.action_stream
         if self.action_stream is None:
@@ -92,8 +96,7 @@ class TrainData:
         if need > max_bytes:
             return False
         for s in streams:
-            self._ram[s] = RamStream(self.episodes,
-                                     [np.asarray(self.ds.read(e, s)) for e in self.episodes])
+            self._ram[s] = RamStream(self.episodes, self.ds.read_episodes(s, self.episodes))
         return True
 
     # ---------------------------------------------------------------- indexing
