@@ -268,13 +268,13 @@ def vlm_build_s(summary: dict[str, Any], timings: dict[str, float]) -> float:
     return timings["vlm_setup"] if summary["vlm"]["action"] == "built" else 0.0
 
 
-EVAL_S_PER_COLLECT_S = 6.0
-"""An evaluation episode's wall time over a collection episode's (same workers): the policy's
-three stages run in every rollout, and failures run to the time limit (Zen 3: 1.19 s against
-0.22 s an episode)."""
-EVAL_S_PER_EPISODE = 2.0
+EVAL_S_PER_COLLECT_S = 7.5
+"""An evaluation episode's wall time over a collection episode's (same workers), with a
+margin: the policy's three stages run in every rollout, and failures run to the time limit
+(measured 5.4 on a Zen 3 box, 1.19 against 0.22 s; 4.3-6.8 on a 2.6 GHz Xeon)."""
+EVAL_S_PER_EPISODE = 2.5
 """An evaluation episode's wall time when no collection ran to scale from (a reused dataset):
-the slowest 2-core box measured (docs/benchmarks.md)."""
+the slowest 2-core box measured, 2.2 s, with a margin (docs/benchmarks.md)."""
 MIN_TRAIN_BUDGET_S = 60.0
 """Training's budget when collection has used up (nearly) all of ``minutes``."""
 
