@@ -59,3 +59,23 @@ def test_rebuilt_only_when_a_key_changes(tmp_path, clip_dir):
     c5, _, _ = _open(cfg5, data, cdir)
     assert c5.directory not in (c1.directory, c4.directory) and len(c5.built) == 3
     assert c5.feature_shape == c1.feature_shape  # CLIP resizes to its own input inside
+
+
+def test_features_do_not_depend_on_how_many_images_a_backbone_call_takes(clip_dir, dataset):
+    from mrest.train.feature_cache import compute_features
+
+    ds, policy, _, tdata = setup(tiny_config(clip_dir), dataset)
+    policy.eval()
+    ep, frames = next(iter(tdata.third_person_frames(policy.tp_stream).items()))
+    k = len(policy.tp_offsets)
+    one_frame_a_call = compute_features(ds, ep, policy.tp_stream, frames, policy, batch_size=k)
+    all_in_one = compute_features(ds, ep, policy.tp_stream, frames, policy,
+                                  batch_size=k * len(frames))
+    assert one_frame_a_call.shape[:2] == (len(frames), k)
+    torch.testing.assert_close(one_frame_a_call.float(), all_in_one.float(), atol=2e-3,
+                               rtol=1e-3)
+    # offset j of frame i is the backbone's view of that crop
+    offs = torch.tensor(policy.tp_offsets)
+    imgs = torch.from_numpy(ds.read(ep, policy.tp_stream, frames[:1])).expand(k, -1, -1, -1)
+    direct = policy.vlm_features(imgs, offs)
+    torch.testing.assert_close(all_in_one[0].float(), direct, atol=2e-2, rtol=1e-2)

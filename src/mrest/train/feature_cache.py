@@ -69,7 +69,7 @@ class FeatureCache:
 
     @classmethod
     def open(cls, cache_dir: str | os.PathLike, ds: Dataset, policy: MResTPolicy,
-             frames: dict[int, np.ndarray], batch_size: int = 64,
+             frames: dict[int, np.ndarray], batch_size: int = 128,
              progress: Callable[[int, int], None] | None = None) -> FeatureCache:
         """Load the features of ``frames`` (episode -> frame indices), computing what's missing."""
         key = cache_key(policy)
@@ -129,15 +129,21 @@ class FeatureCache:
 
 @torch.no_grad()
 def compute_features(ds: Dataset, episode: int, stream: str, frames: np.ndarray,
-                     policy: MResTPolicy, batch_size: int = 64) -> torch.Tensor:
-    """(F, K, L, N, D) float16 backbone features of ``frames`` at every fixed offset."""
+                     policy: MResTPolicy, batch_size: int = 128) -> torch.Tensor:
+    """(F, K, L, N, D) float16 backbone features of ``frames`` at every fixed offset.
+
+    ``batch_size``: images per backbone call, every offset of a frame in the same call (an
+    episode's ~14 slow frames x 5 offsets in one call, not five calls of 14)."""
     offsets = torch.tensor(policy.tp_offsets, dtype=torch.long)  # (K, 2)
+    k = len(offsets)
+    per_call = max(1, batch_size // k)
     chunks = []
-    for a in range(0, len(frames), batch_size):
-        imgs = torch.from_numpy(np.asarray(ds.read(episode, stream, frames[a:a + batch_size])))
-        per_offset = [policy.vlm_features(imgs, off.expand(imgs.shape[0], 2)).half().cpu()
-                      for off in offsets]
-        chunks.append(torch.stack(per_offset, dim=1))       # (b, K, L, N, D)
+    for a in range(0, len(frames), per_call):
+        imgs = torch.from_numpy(np.asarray(ds.read(episode, stream, frames[a:a + per_call])))
+        b = imgs.shape[0]
+        feats = policy.vlm_features(imgs.repeat(k, 1, 1, 1),               # offset-major
+                                    offsets.repeat_interleave(b, dim=0)).half().cpu()
+        chunks.append(feats.view(k, b, *feats.shape[1:]).transpose(0, 1))  # (b, K, L, N, D)
     return torch.cat(chunks) if chunks else torch.zeros(0)
 
 
