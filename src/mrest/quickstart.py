@@ -50,8 +50,9 @@ class QuickstartConfig:
     epochs: int | None = 5
     """Override of the preset's epochs (None = preset); with ``minutes``, the most it trains.
     Every epoch added has paid (3 -> 4: 46.0 -> 55.3 % of 300 test episodes; 600 x 6: 70 %),
-    so the budget, not this, is what stops a run on a 2-core box: about 4.8 epochs fit on
-    the fastest of them (Zen 3, 14.5 steps/s), 2.5-3 on a 2.6 GHz Xeon (docs/benchmarks.md)."""
+    so the budget, not this, is what stops a run on a 2-core box: 2.4-2.8 epochs fit on a
+    2.6 GHz Xeon (measured), about 4.7 on a Zen 3 box (estimated from its timings;
+    docs/benchmarks.md, fifteenth session)."""
     minutes: float | None = 15.0
     """Wall-clock budget of the whole run, the one-time VLM build aside. Training gets what
     collection leaves, less a reserve for the evaluation (:func:`eval_reserve_s`), and trains
