@@ -226,10 +226,7 @@ def _chunk(path: Path, stream: str, array: str, block_index: int) -> Path:
     return layout.chunk_file(layout.stream_dir(path, stream) / array, block_index, ndim)
 
 
-@pytest.mark.parametrize("damage", ["truncate", "flip", "delete"])
-def test_damaged_chunk_is_detected_never_returned(tmp_path: Path, damage: str) -> None:
-    path = write_synthetic_dataset(tmp_path / "ds", episodes=3, seconds=0.5, image_hw=(8, 8))
-    f = _chunk(path, "wrist_rgb", "data", 1)  # episode 1 owns chunk 1
+def _damage(f: Path, damage: str) -> None:
     raw = f.read_bytes()
     if damage == "truncate":
         f.write_bytes(raw[: len(raw) // 2])
@@ -237,6 +234,13 @@ def test_damaged_chunk_is_detected_never_returned(tmp_path: Path, damage: str) -
         f.write_bytes(raw[:-8] + bytes(b ^ 0xFF for b in raw[-8:]))
     else:
         f.unlink()
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip", "delete"])
+def test_damaged_chunk_is_detected_never_returned(tmp_path: Path, damage: str) -> None:
+    path = write_synthetic_dataset(tmp_path / "ds", episodes=3, seconds=0.5, image_hw=(8, 8))
+    f = _chunk(path, "wrist_rgb", "data", 1)  # episode 1 owns chunk 1
+    _damage(f, damage)
     with pytest.raises(DatasetError, match="episode 1, stream 'wrist_rgb'"):
         Dataset.open(path)
     ds = Dataset.open(path, validate=False)
@@ -346,13 +350,7 @@ def test_bulk_reads_name_the_damaged_episode_and_skip_the_others(tmp_path: Path,
                                                                  damage: str) -> None:
     path = write_synthetic_dataset(tmp_path / "ds", episodes=3, seconds=0.5, image_hw=(8, 8))
     f = _chunk(path, "wrist_rgb", "data", 1)  # episode 1 owns chunk 1
-    raw = f.read_bytes()
-    if damage == "truncate":
-        f.write_bytes(raw[: len(raw) // 2])
-    elif damage == "flip":
-        f.write_bytes(raw[:-8] + bytes(b ^ 0xFF for b in raw[-8:]))
-    else:
-        f.unlink()
+    _damage(f, damage)
     ds = Dataset.open(path, validate=False)
     with pytest.raises(DatasetError, match="episode 1, stream 'wrist_rgb'"):
         ds.read_episodes("wrist_rgb", [0, 1, 2])

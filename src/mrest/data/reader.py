@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -279,11 +279,9 @@ class Dataset:
             lo = min(x.start for x in exts.values())
             hi = max(x.start + x.length for x in exts.values())
             want_t = [e for e in eps if (e, stream) not in self._times]
-            if want_t and (hi - lo) * 8 <= PREFETCH_MAX_BYTES:
-                try:
-                    t_all = self._zarr_read(want_t[0], stream, "t_ns", lo, hi)
-                except DatasetError:  # left to the single reads, which name the episode
-                    continue
+            t_all = (self._span_read(want_t[0], stream, "t_ns", lo, hi)
+                     if want_t and (hi - lo) * 8 <= PREFETCH_MAX_BYTES else None)
+            if t_all is not None:
                 for e in want_t:
                     x = exts[e]
                     t = self._checked_times(e, stream, t_all[x.start - lo:x.start - lo + x.length]
@@ -299,8 +297,7 @@ class Dataset:
         a span (zarr decodes its chunks concurrently), every block checked. Bypasses the
         chunk cache: for loading a whole stream into RAM (600 episodes of 64 px wrist frames:
         11 s read one by one)."""
-        spec, block = self.streams[stream], self._blocks[stream]
-        sample = max(1, int(np.prod(spec.shape, dtype=np.int64)) * np.dtype(spec.dtype).itemsize)
+        sample = self._sample_bytes(stream)
         exts = {int(e): self._extent(e, stream) for e in episodes}
         out: dict[int, np.ndarray] = {}
         span: list[int] = []
@@ -309,17 +306,15 @@ class Dataset:
             if not span:
                 return
             lo, last = exts[span[0]].start, exts[span[-1]]
-            try:
-                d = self._zarr_read(span[0], stream, "data", lo, last.start + last.length)
-            except DatasetError:  # left to the single reads, which name the episode
-                out.update((e, self.read(e, stream)) for e in span)
-                span.clear()
-                return
+            d = self._span_read(span[0], stream, "data", lo, last.start + last.length)
             for e in span:
+                if d is None:
+                    out[e] = self.read(e, stream)
+                    continue
                 x = exts[e]
                 arr = d[x.start - lo:x.start - lo + x.length]
-                for j in range(layout.num_blocks(x.length, block)):
-                    self._checked_block(e, stream, j, arr[j * block:(j + 1) * block])
+                for _ in self._checked_blocks(e, stream, arr):  # raises at a bad block
+                    pass
                 out[e] = arr.copy()
             span.clear()
 
@@ -333,23 +328,37 @@ class Dataset:
 
     def _prefetch_data(self, stream: str, eps: list[int], exts: dict[int, _Extent], lo: int,
                        hi: int) -> None:
-        spec, block = self.streams[stream], self._blocks[stream]
-        sample = int(np.prod(spec.shape, dtype=np.int64)) * np.dtype(spec.dtype).itemsize
-        if (hi - lo) * sample > min(PREFETCH_MAX_BYTES, self.cache_bytes):
+        if (hi - lo) * self._sample_bytes(stream) > min(PREFETCH_MAX_BYTES, self.cache_bytes):
             return
-        try:
-            d_all = self._zarr_read(eps[0], stream, "data", lo, hi)
-        except DatasetError:  # left to the single reads, which name the episode
+        d_all = self._span_read(eps[0], stream, "data", lo, hi)
+        if d_all is None:
             return
         for e in eps:
             x = exts[e]
-            for j in range(layout.num_blocks(x.length, block)):
-                if (stream, e, j) in self._cache:
-                    continue
-                a = x.start - lo + j * block
-                b = x.start - lo + min((j + 1) * block, x.length)
-                self._cache_block(stream, e, j, self._checked_block(e, stream, j,
-                                                                    d_all[a:b].copy()))
+            for j, blk in self._checked_blocks(e, stream, d_all[x.start - lo:x.start - lo
+                                                                + x.length]):
+                if (stream, e, j) not in self._cache:
+                    self._cache_block(stream, e, j, blk.copy())
+
+    def _sample_bytes(self, stream: str) -> int:
+        spec = self.streams[stream]
+        return max(1, int(np.prod(spec.shape, dtype=np.int64)) * np.dtype(spec.dtype).itemsize)
+
+    def _span_read(self, episode: int, stream: str, which: str, a: int, b: int
+                   ) -> np.ndarray | None:
+        """One store read over several episodes' samples ``a:b``; None where it fails, and
+        the single reads, which name the episode at fault, take over."""
+        try:
+            return self._zarr_read(episode, stream, which, a, b)
+        except DatasetError:
+            return None
+
+    def _checked_blocks(self, episode: int, stream: str, arr: np.ndarray
+                        ) -> Iterator[tuple[int, np.ndarray]]:
+        """(j, block j) of one episode's samples ``arr``, each once it passes its crc32."""
+        block = self._blocks[stream]
+        for j in range(layout.num_blocks(len(arr), block)):
+            yield j, self._checked_block(episode, stream, j, arr[j * block:(j + 1) * block])
 
     def _read_times(self, episode: int, stream: str) -> np.ndarray:
         ext = self._extent(episode, stream)
