@@ -56,9 +56,9 @@ class QuickstartConfig:
     minutes: float | None = 15.0
     """Wall-clock budget of the whole run, the one-time VLM build aside. Training gets what
     collection leaves, less a reserve for the evaluation (:func:`eval_reserve_s`), and trains
-    as many steps as fit in it at the rate its first steps ran, up to ``epochs``
-    (``train.time_budget_s``): the step count depends on the machine, and the summary says
-    what it was. None = exactly ``epochs``, however long that takes."""
+    as many steps as fit in it at the rate its steps run (re-planned as the rate moves), up
+    to ``epochs`` (``train.time_budget_s``): the step count depends on the machine, and the
+    summary says what it was. None = exactly ``epochs``, however long that takes."""
     wrist_blocks: tuple[int, ...] | None = (1, 1, 1, 1)
     """``policy.wrist_blocks`` (None = the preset's): one residual block per stage of the wrist
     network instead of the preset's two (the same widths and 2 x 2 output grid): a step ~1.15x
