@@ -99,6 +99,23 @@ def test_each_recipe_trains_the_wrist_network_it_was_measured_with():
     assert blocks(given) == (2, 2, 2, 2)  # the user's --set wins
 
 
+def test_the_paper_preset_keeps_the_papers_architecture():
+    from mrest.configs import apply_overrides, preset
+    from mrest.quickstart import recipe_config, train_overrides
+
+    def policy(cfg):
+        return apply_overrides(preset(cfg.preset), train_overrides(cfg)).policy
+
+    paper = preset("paper").policy
+    for recipe in ("quickstart", "long"):
+        got = policy(recipe_config(recipe, preset="paper"))
+        assert got == paper, recipe  # no keypoint tokens, pooling or lighter wrist network
+    cpu = policy(recipe_config("quickstart"))
+    assert cpu.target_token and cpu.fusion_token_pool == 2 and cpu.wrist_blocks == (1, 1, 1, 1)
+    given = recipe_config("quickstart", preset="paper", overrides=["policy.fusion_token_pool=2"])
+    assert policy(given).fusion_token_pool == 2  # the user's --set still applies
+
+
 def test_unknown_recipe_and_unknown_heldout_split_are_named(tmp_path):
     from mrest.cli import UserError
     from mrest.quickstart import recipe_config

@@ -46,7 +46,8 @@ class QuickstartConfig:
     seed: int = 0
     """Seed of collection, training and evaluation."""
     preset: str = "cpu"
-    """Training preset."""
+    """Training preset. ``wrist_blocks``, ``fusion_token_pool`` and ``target_token`` tune the
+    ``cpu`` preset only: ``paper`` trains the paper's architecture as its preset defines it."""
     epochs: int | None = 5
     """Override of the preset's epochs (None = preset); with ``minutes``, the most it trains.
     Every epoch added has paid (3 -> 4: 46.0 -> 55.3 % of 300 test episodes; 600 x 6: 70 %),
@@ -139,8 +140,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help=f"wall-clock budget of the run: training takes as many steps as fit, "
                         f"up to --epochs (default: {d.minutes:g}; 0 = exactly --epochs)")
     p.add_argument("--no-target-token", action="store_true",
-                   help="train the paper's architecture (no keypoint tokens or wrist "
-                        "offset, no auxiliary keypoint loss)")
+                   help="cpu preset: no keypoint tokens or wrist offset, no auxiliary "
+                        "keypoint loss (--preset paper never has them)")
     p.add_argument("--eval-episodes-per-task", type=int, default=None,
                    help=f"default: {d.eval_episodes_per_task}")
     p.add_argument("--heldout-split", default=None,
@@ -371,14 +372,23 @@ def train_overrides(cfg: QuickstartConfig, budget_s: float | None = None) -> lis
         overrides.append(f"train.time_budget_s={budget_s:.1f}")
     if cfg.epochs is not None:
         overrides.append(f"train.epochs={cfg.epochs}")
-    on = cfg.target_token
-    overrides += [f"policy.target_token={str(on).lower()}", f"policy.goal_token={str(on).lower()}",
-                  f"policy.wrist_keypoint={str(on).lower()}",
-                  f"train.keypoint_loss_weight={1.0 if on else 0.0}",
-                  f"policy.fusion_token_pool={cfg.fusion_token_pool}"]
+    if cfg.preset == "cpu":
+        overrides += cpu_architecture_overrides(cfg)
+    return overrides + list(cfg.overrides)  # the user's --set comes last and wins
+
+
+def cpu_architecture_overrides(cfg: QuickstartConfig) -> list[str]:
+    """The architecture the quickstart's figures were measured with on the ``cpu`` preset:
+    keypoint tokens, patch pooling, the wrist network's blocks. ``--preset paper`` keeps the
+    paper's architecture (only its ``--set`` changes it), so none of these apply there."""
+    on = str(cfg.target_token).lower()
+    overrides = [f"policy.target_token={on}", f"policy.goal_token={on}",
+                 f"policy.wrist_keypoint={on}",
+                 f"train.keypoint_loss_weight={1.0 if cfg.target_token else 0.0}",
+                 f"policy.fusion_token_pool={cfg.fusion_token_pool}"]
     if cfg.wrist_blocks is not None:
         overrides.append(f"policy.wrist_blocks={','.join(str(b) for b in cfg.wrist_blocks)}")
-    return overrides + list(cfg.overrides)  # the user's --set comes last and wins
+    return overrides
 
 
 def step_train(cfg: QuickstartConfig, data_dir: Path, run_dir: Path,
