@@ -124,10 +124,12 @@ class Dataset:
         """(N,) int64 capture times (ns from episode start) of ``stream`` in ``episode``."""
         key = (episode, stream)
         t = self._times.get(key)
-        if t is None:
-            t = self._read_times(episode, stream)
-            t.setflags(write=False)
-            self._times[key] = t
+        return self._keep_times(key, self._read_times(episode, stream)) if t is None else t
+
+    def _keep_times(self, key: tuple[int, str], t: np.ndarray) -> np.ndarray:
+        """Freeze ``t`` and memoise it: later :meth:`times` calls share the one array."""
+        t.setflags(write=False)
+        self._times[key] = t
         return t
 
     def read(self, episode: int, stream: str, index: None | int | slice | np.ndarray = None
@@ -284,10 +286,8 @@ class Dataset:
             if t_all is not None:
                 for e in want_t:
                     x = exts[e]
-                    t = self._checked_times(e, stream, t_all[x.start - lo:x.start - lo + x.length]
-                                            .copy())
-                    t.setflags(write=False)
-                    self._times[(e, stream)] = t
+                    self._keep_times((e, stream), self._checked_times(
+                        e, stream, t_all[x.start - lo:x.start - lo + x.length].copy()))
             if stream in data:
                 self._prefetch_data(stream, eps, exts, lo, hi)
 
