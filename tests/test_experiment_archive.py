@@ -103,3 +103,46 @@ def test_the_committed_paper_records_match_the_paper_file():
             assert all(t["episodes"] == spec.eval.episodes_per_task for t in tasks.values())
             assert {k: v.count("1") for k, v in split["outcomes"].items()} == {
                 k: t["successes"] for k, t in tasks.items()}
+
+
+def test_the_report_pairs_every_variant_with_mresT_on_the_same_episodes(tmp_path):
+    """The paired table: variant minus MResT on the episodes both evaluated, with the
+    discordant counts and the exact McNemar p, bold where p < 0.05 (MResT's cells stood in
+    here by the committed no-third-person records, so the numbers are checked by hand)."""
+    from mrest.experiments.archive import Records, read_records
+    from mrest.experiments.cells import Cell
+    from mrest.experiments.spec import load_spec
+    from mrest.experiments.tables import paired_results, paired_table, report_markdown
+
+    spec = load_spec(REPO / "experiments" / "paper.toml", out=str(tmp_path / "none"),
+                     results=str(REPO / "experiments" / "results" / "paper"))
+    committed = read_records(spec).valid
+    ntp = {c: r for c, r in committed.items() if c.variant == "no-third-person"}
+    assert len(ntp) == 4
+    valid = {c: r for c, r in committed.items() if c.variant != "MResT"}
+    valid.update({Cell("MResT", c.suite, c.seed): r for c, r in ntp.items()})
+    paired = paired_results(spec, Records(valid, {}))
+
+    by = {(r["a"], r["suite"], r["split"]): r for r in paired}
+    assert all(r["b"] == "MResT" for r in paired)
+    same = by[("no-third-person", "precise", "train")]["total"]  # itself: nothing discordant
+    assert same["only_a"] == same["only_b"] == 0 and same["mcnemar_p"] == 1.0
+    t = by[("no-force-torque", "precise", "train")]["total"]
+    ft = [r for c, r in committed.items() if c.variant == "no-force-torque" and c.suite ==
+          "precise"]
+    assert t["episodes"] == 400 and t["a_successes"] == sum(r["splits"]["train"]["successes"]
+                                                             for r in ft)
+    assert ("no-wrist", "precise", "train") not in by  # no record of it: not paired
+    lines = paired_table(spec, paired)
+    assert lines[0] == "## Paired against MResT"
+    row = next(x for x in lines if x.startswith("| no-force-torque |"))
+    diff = 100 * (t["a_successes"] - t["b_successes"]) / 400
+    assert f"{diff:+.1f} ({t['only_a']}/{t['only_b']}, p " in row
+    assert ("**" in row) == any(r["total"]["mcnemar_p"] < 0.05 for r in paired
+                                if r["a"] == "no-force-torque")
+    assert not any(x.startswith("| MResT |") for x in lines)
+    # and nothing to pair, no table
+    assert paired_table(spec, []) == []
+    text, doc = report_markdown(spec)
+    assert all(r["b"] == "MResT" and r["total"]["episodes"] for r in doc["paired"])
+    assert ("## Paired against MResT" in text) == bool(doc["paired"])

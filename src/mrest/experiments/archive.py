@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from mrest.experiments.cells import PLAN, Cell, CellState, now, read_json, write_json
+from mrest.experiments.plan import all_cells, declared_overrides
 from mrest.experiments.spec import ExperimentError, ExperimentSpec
 
 FORMAT = "mrest.experiment-cell/1"
@@ -129,12 +130,10 @@ def _ran_otherwise(spec: ExperimentSpec, cell: Cell, plan: dict[str, Any],
     if "collect_key" in ident["data"] and key != ident["data"]["collect_key"]:
         return "data"
     ov, _ = split_vlm_pin(plan.get("overrides") or [])
-    v, s = spec.variant(cell.variant), spec.suite(cell.suite)
-    head = [f"policy.kind={v.kind}", *spec.sets, *s.sets]
-    tail = [*v.sets, f"train.seed={cell.seed}"]
-    middle = ov[len(head):len(ov) - len(tail)]
+    head, tail = declared_overrides(spec, cell)
+    middle = ov[len(head):len(ov) - len(tail)]  # the ablation's, resolved against the data
     if (ov[:len(head)] != head or ov[len(ov) - len(tail):] != tail
-            or bool(middle) != bool(v.ablation)):
+            or bool(middle) != bool(spec.variant(cell.variant).ablation)):
         return "overrides"
     return ""
 
@@ -142,8 +141,6 @@ def _ran_otherwise(spec: ExperimentSpec, cell: Cell, plan: dict[str, Any],
 def write_records(spec: ExperimentSpec, log=print) -> list[Path]:
     """Write the record of every finished cell of ``spec`` on this machine into
     ``spec.results``; the files written. A cell that cannot be recorded is said and skipped."""
-    from mrest.experiments.plan import all_cells
-
     if spec.results is None:
         raise ExperimentError(f"{spec.source or 'experiment'}: no [experiment] results "
                               "directory to write records to")
@@ -178,8 +175,6 @@ class Records:
 
 def read_records(spec: ExperimentSpec) -> Records:
     """Every record of ``spec``'s cells in ``spec.results`` (none when it is not set)."""
-    from mrest.experiments.plan import all_cells
-
     found = Records({}, {})
     if spec.results is None:
         return found

@@ -69,6 +69,10 @@ def run(args: argparse.Namespace) -> int:
     from mrest.cli import UserError
     from mrest.experiments.runner import run_experiment
     from mrest.experiments.spec import load_spec, select_cells
+    from mrest.experiments.tables import report_markdown  # noqa: F401 - see below
+
+    # ^ loaded now, not after the cells: a grid runs for hours, and the code that records and
+    # reports it must be the code it started with, whatever is edited meanwhile
 
     if args.jobs < 1:
         raise UserError(f"--jobs must be >= 1, got {args.jobs}")

@@ -26,17 +26,25 @@ def all_cells(spec: ExperimentSpec) -> list[Cell]:
             for seed in spec.train_seeds]
 
 
+def declared_overrides(spec: ExperimentSpec, cell: Cell) -> tuple[list[str], list[str]]:
+    """(before, after): the overrides the file declares for ``cell`` on either side of its
+    ablation's, in the order they apply (module docstring)."""
+    v, s = spec.variant(cell.variant), spec.suite(cell.suite)
+    return ([f"policy.kind={v.kind}", *spec.sets, *s.sets],
+            [*v.sets, f"train.seed={cell.seed}"])
+
+
 def cell_overrides(spec: ExperimentSpec, cell: Cell, data: dict[str, Any]) -> list[str]:
     """The overrides of ``cell`` (module docstring), without the VLM pin."""
     from mrest.data.store import Dataset
     from mrest.experiments.ablations import ablation_overrides
 
-    v, s = spec.variant(cell.variant), spec.suite(cell.suite)
-    out = [f"policy.kind={v.kind}", *spec.sets, *s.sets]
-    if v.ablation:
+    before, after = declared_overrides(spec, cell)
+    ablation = spec.variant(cell.variant).ablation
+    if ablation:
         ds = Dataset.open(data["path"], validate=False)
-        out += ablation_overrides(v.ablation, ds.suite, ds.streams)
-    return [*out, *v.sets, f"train.seed={cell.seed}"]
+        before = [*before, *ablation_overrides(ablation, ds.suite, ds.streams)]
+    return [*before, *after]
 
 
 def vlm_pin(preset_name: str, overrides: list[str]) -> list[str]:

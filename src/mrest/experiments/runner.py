@@ -67,6 +67,7 @@ def run_experiment(spec: ExperimentSpec, jobs: int = 1, log=print,
     """Run (or continue) every cell of ``spec``; see the module docstring. ``whole`` is the
     experiment file when ``spec`` is a part of it (:func:`mrest.experiments.spec.select_cells`),
     which is what ``experiment.json`` records as the spec."""
+    from mrest.experiments.archive import write_records  # before the cells, see commands.run
     from mrest.experiments.data import prepare_data
     from mrest.experiments.plan import all_cells, plan_cell
     from mrest.outputs import claim_output_dir
@@ -93,8 +94,6 @@ def run_experiment(spec: ExperimentSpec, jobs: int = 1, log=print,
     else:
         _run_processes(todo, out, jobs, summary, log)
     if spec.results is not None:
-        from mrest.experiments.archive import write_records
-
         for path in write_records(spec, log):
             log(f"recorded {path}")
     done = {"finished_at": now(), "summary": asdict(summary)}

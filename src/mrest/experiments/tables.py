@@ -4,6 +4,7 @@
     spatial     MResT without the wrist camera / the third-person camera / force-torque
     temporal    multi-rate against single-rate 5 Hz and 20 Hz
     robustness  variants x (suite, split): train, held-out visual, held-out geometry
+    paired      every other variant against MResT on the same episodes (McNemar)
 
 A variant is a row of the tables its ``tables`` list names. Each cell reads
 ``success [Wilson 95%] (successes/episodes); seeds min-max``: the success rate pooled over
@@ -19,13 +20,15 @@ from its record in the experiment's ``results`` directory when there is one
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from mrest.eval.paired import pair_outcomes
 from mrest.eval.stats import wilson_interval
-from mrest.experiments.archive import Records, read_records, record_used
-from mrest.experiments.cells import PLAN, CellState, read_json
+from mrest.experiments.archive import Records, cell_outcomes, read_records, record_used
+from mrest.experiments.cells import PLAN, Cell, CellState, read_json
 from mrest.experiments.plan import all_cells
 from mrest.experiments.spec import ExperimentSpec
 
@@ -143,6 +146,75 @@ def render_table(spec: ExperimentSpec, table: str,
     return lines + [""]
 
 
+def reference_variant(spec: ExperimentSpec) -> str | None:
+    """The variant the others are paired against: the file's first MResT without an
+    ablation."""
+    return next((v.name for v in spec.variants if v.kind == "mrest" and not v.ablation), None)
+
+
+def paired_results(spec: ExperimentSpec, records: Records) -> list[dict[str, Any]]:
+    """Every variant against the reference on every (suite, split) both have evaluated for
+    at least one training seed: :func:`compare_variants` of the two."""
+    ref = reference_variant(spec)
+    seen: dict[tuple[Cell, str], dict[tuple[str, str], bool] | None] = {}
+
+    def read_once(cell: Cell, split: str) -> dict[tuple[str, str], bool] | None:
+        # the reference's outcomes are paired with every variant: read each eval.json once
+        if (cell, split) not in seen:
+            seen[cell, split] = cell_outcomes(spec, cell, split, records)
+        return seen[cell, split]
+
+    out = []
+    for v in spec.variants:
+        if ref is None or v.name == ref:
+            continue
+        for s in spec.suites:
+            for split in spec.eval.splits:
+                r = compare_variants(spec, v.name, ref, s.name, split, records, read_once)
+                if r is not None:
+                    out.append(r)
+    return out
+
+
+def format_paired(total: dict[str, Any]) -> str:
+    """``-6.3 (19/38, p 0.017)``: A minus B in points, episodes only A / only B solved, the
+    exact McNemar p-value; bold where p < 0.05."""
+    n = total["episodes"]
+    diff = 100 * (total["a_successes"] - total["b_successes"]) / n if n else math.nan
+    text = f"{diff:+.1f} ({total['only_a']}/{total['only_b']}, p {total['mcnemar_p']:.2g})"
+    return f"**{text}**" if total["mcnemar_p"] < 0.05 else text
+
+
+def paired_table(spec: ExperimentSpec, paired: list[dict[str, Any]]) -> list[str]:
+    """The markdown of :func:`paired_results` (empty when nothing is paired)."""
+    if not paired:
+        return []
+    ref = paired[0]["b"]
+    cols = [(s.name, sp) for s in spec.suites for sp in spec.eval.splits
+            if any(r["suite"] == s.name and r["split"] == sp for r in paired)]
+    by = {(r["a"], r["suite"], r["split"]): r for r in paired}
+    lines = [f"## Paired against {ref}", "",
+             f"Variant minus {ref} (points of success rate) on the episodes both evaluated, "
+             "paired within each training seed both have: (episodes only the variant solved/"
+             f"only {ref} solved, exact McNemar p); **bold** where p < 0.05. The p-value "
+             "is over episodes, for these trained policies: how much training seeds differ "
+             "is the tables' per-seed spread. `mrest experiment compare` gives the per-task "
+             "counts.", "",
+             "| variant | " + " | ".join(f"{s}: {sp}" for s, sp in cols) + " |",
+             "|---|" + "---|" * len(cols)]
+    for v in spec.variants:
+        if not any(key[0] == v.name for key in by):
+            continue
+        cells = []
+        for s, sp in cols:
+            r = by.get((v.name, s, sp))
+            cells.append("-" if r is None else format_paired(r["total"])
+                         + (f" (seeds {', '.join(map(str, r['train_seeds']))})"
+                            if len(r["train_seeds"]) < len(spec.train_seeds) else ""))
+        lines.append(f"| {v.name} | " + " | ".join(cells) + " |")
+    return lines + [""]
+
+
 def cells_table(spec: ExperimentSpec, records: Records | None = None) -> list[str]:
     """What every cell trained on, its wall times and the code that planned it."""
     records = records or Records({}, {})
@@ -196,26 +268,30 @@ def report_markdown(spec: ExperimentSpec) -> tuple[str, dict[str, Any]]:
                   + "; a cell with neither a record nor a run here reads `-`.", ""]
     for table in TITLES:
         lines += render_table(spec, table, results)
+    paired = paired_results(spec, records)
+    lines += paired_table(spec, paired)
     lines += cells_table(spec, records)
     doc = {"experiment": spec.name, "source": spec.source,
            "results": [{"variant": v, "suite": s, "split": sp, **m.to_dict(),
                         "paper": paper_value(spec, v, s, sp)}
-                       for (v, s, sp), m in sorted(results.items())]}
+                       for (v, s, sp), m in sorted(results.items())],
+           "paired": [{k: r[k] for k in ("a", "b", "suite", "split", "train_seeds", "total")}
+                      for r in paired]}
     return "\n".join(lines), doc
 
 
 def compare_variants(spec: ExperimentSpec, a: str, b: str, suite: str, split: str,
-                     records: Records) -> dict[str, Any] | None:
+                     records: Records,
+                     read: Callable[[Cell, str], dict[tuple[str, str], bool] | None] | None
+                     = None) -> dict[str, Any] | None:
     """Variant ``a`` against ``b`` on one suite and split, paired episode by episode within
-    each training seed both have evaluated (None when there is no such seed)."""
-    from mrest.eval.paired import pair_outcomes
-    from mrest.experiments.archive import cell_outcomes
-    from mrest.experiments.cells import Cell
-
+    each training seed both have evaluated (None when there is no such seed). ``read``
+    gives a cell's outcomes on a split (default :func:`cell_outcomes` from ``records``)."""
+    read = read or (lambda cell, sp: cell_outcomes(spec, cell, sp, records))
     pairs, seeds = [], []
     for seed in spec.train_seeds:
-        oa = cell_outcomes(spec, Cell(a, suite, seed), split, records)
-        ob = cell_outcomes(spec, Cell(b, suite, seed), split, records)
+        oa = read(Cell(a, suite, seed), split)
+        ob = read(Cell(b, suite, seed), split)
         if oa and ob:
             pairs.append((oa, ob))
             seeds.append(seed)
