@@ -209,6 +209,12 @@ class TrainConfig:
     """Linear warm-up from 0, then cosine decay to 0."""
     grad_clip: float = 1.0
     """Max gradient norm."""
+    backbone_lr_scale: float = 1.0
+    """With ``vlm.finetune``, the VLM backbone's learning rate as a fraction of ``lr`` (ACT's
+    separate backbone rate): a rate chosen for layers trained from scratch can wipe out what
+    the backbone was pretrained to know. 1.0 = one rate for every parameter, as the
+    finetuned-VLM cells of ``experiments/paper.toml`` were measured. Ignored while the VLM is
+    frozen."""
     ema_decay: float = 0.0
     """Exponential moving average of the trainable weights (``mrest.train.ema``); the
     checkpoint saves the average, so evaluation and the runtime use it. Decay per step,
@@ -538,6 +544,7 @@ _RANGES: dict[str, tuple[float, float, bool]] = {
     "train.weight_decay": (0.0, math.inf, True),
     "train.warmup_epochs": (0.0, math.inf, True),
     "train.grad_clip": (0.0, math.inf, False),
+    "train.backbone_lr_scale": (0.0, math.inf, False),
     "train.ema_decay": (0.0, 1.0, True),
     "train.preload_images_mib": (0, math.inf, True),
     "train.steps_per_epoch": (1, math.inf, True),

@@ -208,6 +208,24 @@ def test_finetune_switch_trains_the_backbone(tiny_clip_dir):
                for q in p.backbone.vision.parameters())
 
 
+def test_a_finetuned_backbone_learns_at_its_own_fraction_of_the_rate(tiny_clip_dir):
+    from mrest.configs import Config
+    from mrest.train.loop import finetuned_backbone
+    from mrest.train.optim import make_optimizer
+
+    p = make_policy(tiny_clip_dir, finetune=True)
+    cfg = Config()
+    cfg.vlm.finetune = True
+    backbone = finetuned_backbone(cfg, p)
+    assert {id(q) for q in backbone} == {id(q) for q in p.backbone.parameters()}
+    opt = make_optimizer(p.trainable_parameters(), 1e-3, 0.01, scaled=backbone, lr_scale=0.1)
+    rates = {id(q): g["lr"] for g in opt.param_groups for q in g["params"]}
+    assert all(rates[id(q)] == pytest.approx(1e-4) for q in p.backbone.parameters())
+    assert {rates[id(q)] for q in p.head.parameters()} == {1e-3}
+    cfg.vlm.finetune = False
+    assert finetuned_backbone(cfg, p) == []
+
+
 def test_discrete_gripper_action_in_env_units(tiny_clip_dir):
     p = make_policy(tiny_clip_dir).eval()
     acts = np.concatenate([np.random.randn(40, 3), np.sign(np.random.randn(40, 1))], 1)

@@ -76,3 +76,25 @@ def test_resume_restores_the_schedule() -> None:
         sched2.step()
         resumed.append(_lrs(opt2))
     assert resumed == straight[cut:]
+
+
+def test_scaled_parameters_follow_the_schedule_at_their_fraction_of_the_rate() -> None:
+    head = [torch.nn.Parameter(torch.zeros(3, 2)), torch.nn.Parameter(torch.zeros(3))]
+    backbone = [torch.nn.Parameter(torch.zeros(4, 4)), torch.nn.Parameter(torch.zeros(4))]
+    opt = make_optimizer(head + backbone, LR, weight_decay=0.1, scaled=backbone, lr_scale=0.1)
+    assert [len(g["params"]) for g in opt.param_groups] == [1, 1, 1, 1]
+    assert [g["weight_decay"] for g in opt.param_groups] == [0.1, 0.0, 0.1, 0.0]
+    assert opt.param_groups[2]["params"][0] is backbone[0]
+    sched = make_scheduler(opt, 5, 40)
+    for step in range(41):
+        want = closed_form(step, 5, 40)
+        assert _lrs(opt) == pytest.approx([want, want, 0.1 * want, 0.1 * want], abs=1e-15)
+        opt.step()
+        sched.step()
+
+
+def test_a_scale_of_one_keeps_the_optimiser_of_a_single_rate() -> None:
+    params = [torch.nn.Parameter(torch.zeros(3, 2)), torch.nn.Parameter(torch.zeros(3))]
+    plain = make_optimizer(params, LR, weight_decay=0.1)
+    same = make_optimizer(params, LR, weight_decay=0.1, scaled=params[:1], lr_scale=1.0)
+    assert same.state_dict()["param_groups"] == plain.state_dict()["param_groups"]

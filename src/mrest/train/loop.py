@@ -215,6 +215,15 @@ def train_step(policy: Policy, opt: torch.optim.Optimizer, batch: TrainBatch,
     return info, gnorm
 
 
+def finetuned_backbone(cfg: Config, policy: Policy) -> list[torch.nn.Parameter]:
+    """The VLM backbone's parameters while it is finetuned (``train.backbone_lr_scale``
+    applies to them), else none."""
+    if not cfg.vlm.finetune:
+        return []
+    return [p for n, p in policy.named_parameters()
+            if n.startswith("backbone.") and p.requires_grad]
+
+
 def warmup_steps(t: TrainConfig, steps_per_epoch: int, total_steps: int) -> int:
     """The warm-up's steps: ``warmup_epochs`` of them, shrunk in proportion when a time budget
     planned fewer than the configured ``total_steps`` (the schedule keeps its shape)."""
@@ -289,7 +298,8 @@ def _train(cfg: Config, data: str | Path, out: str | Path, ctx: DistContext, res
     planned = (state or {}).get("planned_steps")
     total_steps = configured_steps if planned is None else min(configured_steps, int(planned))
     params = policy.trainable_parameters()
-    opt = make_optimizer(params, t.lr, t.weight_decay, fused=t.fused_adamw)
+    opt = make_optimizer(params, t.lr, t.weight_decay, fused=t.fused_adamw,
+                         scaled=finetuned_backbone(cfg, policy), lr_scale=t.backbone_lr_scale)
     budgeted = t.time_budget_s is not None or planned is not None
     sched = make_scheduler(opt, warmup_steps(t, steps_per_epoch, total_steps), total_steps,
                            movable=budgeted)

@@ -10,25 +10,40 @@ bit for bit on every step the training loop reaches (0 to ``total_steps``), and 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import torch
 
 
 def make_optimizer(params: list[torch.nn.Parameter], lr: float, weight_decay: float,
-                   fused: bool = True) -> torch.optim.AdamW:
+                   fused: bool = True, scaled: Sequence[torch.nn.Parameter] = (),
+                   lr_scale: float = 1.0) -> torch.optim.AdamW:
     """AdamW; biases, norms and embeddings (1-D or learned tokens) get no weight decay.
 
     ``fused``: torch's single-kernel-per-tensor AdamW, where every parameter's device has
     it (CPU, CUDA). Same update rule as the multi-tensor ``foreach`` path it replaces; on the
     cpu preset's ~180 small tensors it runs the step about 2x faster (the per-tensor ops of
     ``foreach`` dominate there), and its float32 rounding differs at the last-bit level.
+
+    ``scaled``: those of ``params`` that learn at ``lr * lr_scale`` (a finetuned backbone,
+    ``train.backbone_lr_scale``), in two more groups after the two above; with a scale of 1
+    they stay in the first two, so the optimiser's state is the one without them.
     """
-    decay = [p for p in params if p.dim() >= 2]
-    no_decay = [p for p in params if p.dim() < 2]
-    groups = [{"params": decay, "weight_decay": weight_decay},
-              {"params": no_decay, "weight_decay": 0.0}]
+    slow = {id(p) for p in scaled} if lr_scale != 1.0 else set()
+    groups = _decay_groups([p for p in params if id(p) not in slow], lr, weight_decay)
+    if slow:
+        groups += _decay_groups([p for p in params if id(p) in slow], lr * lr_scale,
+                                weight_decay)
     kind = {"fused": True} if fused and _fused_supported(params) else {"foreach": True}
     return torch.optim.AdamW(groups, lr=lr, **kind)
+
+
+def _decay_groups(params: list[torch.nn.Parameter], lr: float, weight_decay: float
+                  ) -> list[dict]:
+    """Two optimiser groups at ``lr``: matrices with weight decay, the rest without."""
+    return [{"params": [p for p in params if p.dim() >= 2], "weight_decay": weight_decay,
+             "lr": lr},
+            {"params": [p for p in params if p.dim() < 2], "weight_decay": 0.0, "lr": lr}]
 
 
 def _fused_supported(params: list[torch.nn.Parameter]) -> bool:
