@@ -220,8 +220,7 @@ def finetuned_backbone(cfg: Config, policy: Policy) -> list[torch.nn.Parameter]:
     applies to them), else none."""
     if not cfg.vlm.finetune:
         return []
-    return [p for n, p in policy.named_parameters()
-            if n.startswith("backbone.") and p.requires_grad]
+    return [p for p in policy.backbone.parameters() if p.requires_grad]
 
 
 def warmup_steps(t: TrainConfig, steps_per_epoch: int, total_steps: int) -> int:
